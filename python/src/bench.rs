@@ -1,0 +1,316 @@
+//! `_Bench` (one shard or a directory of shards) and evaluation.
+
+use std::path::{Path, PathBuf};
+
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyReadonlyArray2};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple};
+use vega_shard::evaluate::{EvalReport, evaluate as rust_evaluate};
+use vega_shard::{Bench, ModalityRecord, Prediction, StraightParams};
+
+use crate::convert::{DecodedFrame, ImageMode, frame_dict};
+use crate::errors::{shard_err, value_err};
+
+/// Largest image side `image_size` may ask for.
+const MAX_IMAGE_SIDE: u32 = 16_384;
+
+/// An open VEGA-Bench (the Rust `vega_shard::Bench`): one shard file or every `shard-*.mcap` of a
+/// directory. Thread-safe; not picklable (open one per process).
+#[pyclass(frozen, name = "_Bench", module = "vega_bench._vega_bench")]
+pub struct PyBench {
+    inner: Bench,
+}
+
+fn modality_id(m: ModalityRecord) -> u8 {
+    match m {
+        ModalityRecord::Text => 0,
+        ModalityRecord::Box => 1,
+        ModalityRecord::Waypoint => 2,
+    }
+}
+
+fn parse_modality(s: &str) -> PyResult<ModalityRecord> {
+    ModalityRecord::parse(s)
+        .ok_or_else(|| value_err(format!("unknown modality {s:?} (expected \"text\", \"box\" or \"wp\")")))
+}
+
+/// `(pixels, height, width)` of the frame's JPEG, resized to `size = (height, width)` when given.
+fn decode_image(
+    record: &vega_shard::FrameRecord,
+    size: Option<(u32, u32)>,
+) -> Result<(Vec<u8>, usize, usize), vega_shard::ShardError> {
+    let px = record.decode_rgb()?;
+    let (w, h) = (record.width, record.height);
+    match size {
+        Some((nh, nw)) if (nh, nw) != (h, w) => {
+            let img = image::RgbImage::from_raw(w, h, px).ok_or_else(|| vega_shard::ShardError::Image {
+                frame_id: record.frame_id,
+                why: "decoded pixels do not fill the frame".into(),
+            })?;
+            let out = image::imageops::resize(&img, nw, nh, image::imageops::FilterType::Triangle);
+            Ok((out.into_raw(), nh as usize, nw as usize))
+        }
+        _ => Ok((px, h as usize, w as usize)),
+    }
+}
+
+impl PyBench {
+    /// The shard holding `frame_id` (for error messages), or the bench path.
+    fn context(&self, frame_id: u64) -> &Path {
+        self.inner.shard_of(frame_id).map_or(self.inner.path(), |s| s.path())
+    }
+}
+
+#[pymethods]
+impl PyBench {
+    /// Opens a shard file or a directory of `shard-*.mcap` files (checks footers, summaries and indexes).
+    #[new]
+    fn new(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        let inner = py.detach(|| Bench::open(&path)).map_err(|e| shard_err(py, e, Some(&path)))?;
+        Ok(PyBench { inner })
+    }
+
+    /// The path the bench was opened from.
+    #[getter]
+    fn path(&self) -> String {
+        self.inner.path().to_string_lossy().into_owned()
+    }
+
+    /// Accepted frame ids, ascending.
+    fn frame_ids(&self) -> Vec<u64> {
+        self.inner.frame_ids()
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.n_frames()
+    }
+
+    /// Whether the bench holds accepted frame `frame_id`.
+    fn contains(&self, frame_id: u64) -> bool {
+        self.inner.shard_of(frame_id).is_some()
+    }
+
+    /// The accepted frame `frame_id` as a dict, or `None` when the bench has no such frame.
+    /// `image`: `"rgb"` (decoded, H×W×3 uint8), `"jpeg"` (the stored bytes) or `"none"`;
+    /// `image_size = (height, width)` resizes the decoded image (bilinear, antialiased);
+    /// `grids = False` skips the ESDF and class arrays.
+    #[pyo3(signature = (frame_id, image = "rgb", image_size = None, grids = true))]
+    fn read_frame<'py>(
+        &self,
+        py: Python<'py>,
+        frame_id: u64,
+        image: &str,
+        image_size: Option<(u32, u32)>,
+        grids: bool,
+    ) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let mode = ImageMode::parse(image)?;
+        if let Some((h, w)) = image_size
+            && (h == 0 || w == 0 || h > MAX_IMAGE_SIDE || w > MAX_IMAGE_SIDE)
+        {
+            return Err(value_err(format!("image_size must be (height, width) in 1..={MAX_IMAGE_SIDE}, got ({h}, {w})")));
+        }
+        let bench = &self.inner;
+        let decoded = py.detach(|| -> Result<Option<DecodedFrame>, vega_shard::ShardError> {
+            let Some(record) = bench.read_frame(frame_id)? else { return Ok(None) };
+            let rgb = match mode {
+                ImageMode::Rgb => Some(decode_image(&record, image_size)?),
+                _ => None,
+            };
+            Ok(Some(DecodedFrame { record, rgb }))
+        });
+        match decoded.map_err(|e| shard_err(py, e, Some(self.context(frame_id))))? {
+            Some(f) => Ok(Some(frame_dict(py, f, mode, grids)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// The training items of the bench, one per (frame, goal, modality) for the given modalities, in frame
+    /// id, goal index, modality order: `(frame_ids uint64, goal_indices uint32, modality_ids uint8)` with
+    /// modality ids 0 = text, 1 = box, 2 = wp. Reads every frame's goals (no image decoding).
+    fn items<'py>(
+        &self,
+        py: Python<'py>,
+        modalities: Vec<String>,
+    ) -> PyResult<(Bound<'py, PyArray1<u64>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<u8>>)> {
+        let wanted: Vec<ModalityRecord> = modalities.iter().map(|s| parse_modality(s)).collect::<PyResult<_>>()?;
+        let bench = &self.inner;
+        let (f, g, m) = py
+            .detach(|| -> Result<_, vega_shard::ShardError> {
+                let (mut f, mut g, mut m) = (Vec::new(), Vec::new(), Vec::new());
+                for id in bench.frame_ids() {
+                    let Some(rec) = bench.read_frame(id)? else { continue };
+                    for goal in &rec.goals {
+                        for md in goal.modalities() {
+                            if wanted.contains(&md) {
+                                f.push(id);
+                                g.push(goal.index);
+                                m.push(modality_id(md));
+                            }
+                        }
+                    }
+                }
+                Ok((f, g, m))
+            })
+            .map_err(|e| shard_err(py, e, Some(self.inner.path())))?;
+        Ok((f.into_pyarray(py), g.into_pyarray(py), m.into_pyarray(py)))
+    }
+
+    /// One dict per shard: path, shard_index, frame_start, frame_end (exclusive), n_frames, n_rejects,
+    /// bytes, n_chunks, seed, source, software_version, models, job_spec_toml.
+    fn shards<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let out = PyList::empty(py);
+        for s in self.inner.shards() {
+            let m = s.meta();
+            let d = PyDict::new(py);
+            d.set_item("path", s.path().to_string_lossy().into_owned())?;
+            d.set_item("shard_index", m.shard_index)?;
+            d.set_item("frame_start", m.frame_start)?;
+            d.set_item("frame_end", m.frame_end)?;
+            d.set_item("n_frames", s.n_frames())?;
+            d.set_item("n_rejects", s.n_rejects())?;
+            d.set_item("bytes", s.bytes())?;
+            d.set_item("n_chunks", s.n_chunks())?;
+            d.set_item("seed", m.seed)?;
+            d.set_item("source", &m.source)?;
+            d.set_item("software_version", &m.software_version)?;
+            d.set_item("models", m.models.clone())?;
+            d.set_item("job_spec_toml", &m.job_spec_toml)?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Every rejected frame, ascending by id: dicts with frame_id, timestamp_ns, stage, code, message.
+    fn rejects<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let mut all = Vec::new();
+        for s in self.inner.shards() {
+            all.extend(py.detach(|| s.rejects()).map_err(|e| shard_err(py, e, Some(s.path())))?);
+        }
+        all.sort_by_key(|r| r.frame_id);
+        let out = PyList::empty(py);
+        for r in all {
+            let d = PyDict::new(py);
+            d.set_item("frame_id", r.frame_id)?;
+            d.set_item("timestamp_ns", r.timestamp_ns)?;
+            d.set_item("stage", r.stage)?;
+            d.set_item("code", r.code)?;
+            d.set_item("message", r.message)?;
+            out.append(d)?;
+        }
+        Ok(out)
+    }
+
+    /// Full integrity check of every shard (data-section and chunk CRCs, every message decodes).
+    fn verify(&self, py: Python<'_>) -> PyResult<()> {
+        for s in self.inner.shards() {
+            py.detach(|| s.verify()).map_err(|e| shard_err(py, e, Some(s.path())))?;
+        }
+        Ok(())
+    }
+
+    /// A built-in baseline as predictions `[(frame_id, goal_index, modality, points (N, 2) float64)]`:
+    /// `"straight"` (constant `speed` toward the goal, `dt`, `horizon`) or `"reference"` (the shards' own
+    /// MPPI paths), for every goal in each of its modalities — what `vega eval --baseline` scores.
+    #[pyo3(signature = (kind, speed = StraightParams::SPEED, dt = StraightParams::DT, horizon = StraightParams::HORIZON))]
+    fn baseline<'py>(&self, py: Python<'py>, kind: &str, speed: f64, dt: f64, horizon: f64) -> PyResult<Bound<'py, PyList>> {
+        let bench = &self.inner;
+        let preds = match kind {
+            "straight" => {
+                let p = StraightParams { speed, dt, horizon };
+                py.detach(|| vega_shard::baseline_straight(bench, &p))
+            }
+            "reference" => py.detach(|| vega_shard::baseline_reference(bench)),
+            other => return Err(value_err(format!("unknown baseline {other:?} (expected \"straight\" or \"reference\")"))),
+        }
+        .map_err(|e| shard_err(py, e, Some(bench.path())))?;
+        predictions_list(py, preds)
+    }
+}
+
+/// Predictions as a list of `(frame_id, goal_index, modality, points)` tuples.
+fn predictions_list(py: Python<'_>, preds: Vec<Prediction>) -> PyResult<Bound<'_, PyList>> {
+    let out = PyList::empty(py);
+    for p in preds {
+        let n = p.points.len();
+        let pts = Array2::from_shape_vec((n, 2), p.points.into_flattened()).map_err(|e| value_err(e.to_string()))?;
+        let t = PyTuple::new(
+            py,
+            [
+                p.frame_id.into_pyobject(py)?.into_any(),
+                p.goal_index.into_pyobject(py)?.into_any(),
+                p.modality.as_str().into_pyobject(py)?.into_any(),
+                pts.into_pyarray(py).into_any(),
+            ],
+        )?;
+        out.append(t)?;
+    }
+    Ok(out)
+}
+
+fn report_strings(r: &EvalReport) -> PyResult<(String, String)> {
+    let json = serde_json::to_string(&r.to_json()).map_err(|e| value_err(format!("report JSON: {e}")))?;
+    Ok((json, r.to_table()))
+}
+
+/// Scores predictions given as parallel lists (frame ids, goal indices, modality names, `(N, 2)` float64
+/// point arrays) with `vega_shard::evaluate::evaluate`. Returns `(report JSON, report table)`: the JSON is
+/// byte for byte what `vega eval --json` prints for the same predictions.
+#[pyfunction]
+pub fn evaluate<'py>(
+    py: Python<'py>,
+    bench: &PyBench,
+    frame_ids: Vec<u64>,
+    goal_indices: Vec<u32>,
+    modalities: Vec<String>,
+    points: Vec<PyReadonlyArray2<'py, f64>>,
+) -> PyResult<(String, String)> {
+    let n = frame_ids.len();
+    if goal_indices.len() != n || modalities.len() != n || points.len() != n {
+        return Err(value_err(format!(
+            "frame_ids, goal_indices, modalities and points must have the same length ({n}, {}, {}, {})",
+            goal_indices.len(),
+            modalities.len(),
+            points.len()
+        )));
+    }
+    let mut preds = Vec::with_capacity(n);
+    for (i, pts) in points.iter().enumerate() {
+        let a = pts.as_array();
+        if a.ncols() != 2 {
+            return Err(value_err(format!(
+                "prediction {i} (frame {}, goal {}): points must have shape (N, 2), got {:?}",
+                frame_ids[i],
+                goal_indices[i],
+                a.shape()
+            )));
+        }
+        preds.push(Prediction {
+            frame_id: frame_ids[i],
+            goal_index: goal_indices[i],
+            modality: parse_modality(&modalities[i])?,
+            points: a.rows().into_iter().map(|r| [r[0], r[1]]).collect(),
+        });
+    }
+    let b = &bench.inner;
+    let report = py.detach(|| rust_evaluate(b, &preds)).map_err(|e| shard_err(py, e, Some(b.path())))?;
+    report_strings(&report)
+}
+
+/// Scores a JSON Lines predictions file (the format `vega eval --predictions` reads) with the same parser
+/// and scorer as the CLI. Returns `(report JSON, report table)`.
+#[pyfunction]
+pub fn evaluate_jsonl(py: Python<'_>, bench: &PyBench, path: PathBuf) -> PyResult<(String, String)> {
+    let b = &bench.inner;
+    let report = py
+        .detach(|| vega_shard::read_predictions_jsonl(&path).and_then(|p| rust_evaluate(b, &p)))
+        .map_err(|e| shard_err(py, e, Some(&path)))?;
+    report_strings(&report)
+}
+
+/// Reads a JSON Lines predictions file with the CLI's parser: `[(frame_id, goal_index, modality, points)]`.
+#[pyfunction]
+pub fn read_predictions_jsonl(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyList>> {
+    let preds = py.detach(|| vega_shard::read_predictions_jsonl(&path)).map_err(|e| shard_err(py, e, Some(&path)))?;
+    predictions_list(py, preds)
+}

@@ -1,0 +1,1024 @@
+//! Cluster commands: `vega up`, `submit`, `status`, `pull`, `cancel`, `coordinator`, `worker`, and
+//! `vega bench cluster`.
+//!
+//! `vega up` is the one-laptop path: it runs a coordinator in this process (Zenoh router on a free loopback
+//! port, state in `OUT/.vega-coordinator/`), spawns N `vega worker` processes of this same binary that
+//! share the cores, submits the job, shows progress, pulls the shards into OUT and writes `OUT/job.json`.
+//! Every other command talks to a coordinator at `--connect` (explicit endpoint, no scouting).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use vega_coordinator::net::{DEFAULT_ENDPOINT, Mode, NetConfig};
+use vega_coordinator::protocol::{DEFAULT_CLUSTER, JobState, JobStatus, ShardState, StatusReply};
+use vega_coordinator::{Client, Coordinator, CoordinatorConfig, PullOutcome};
+use vega_proto::spec::{JobSpec, ShardPlan};
+use vega_worker::lease::{self, LeaseConfig, RunError, RunOutput, RunProgress, ShardRunner};
+
+/// Where a client finds the coordinator.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ConnectArgs {
+    /// Zenoh endpoint of the coordinator (or of the router in front of it).
+    #[arg(long, default_value = DEFAULT_ENDPOINT)]
+    pub connect: String,
+    /// Cluster name (key prefix `vega/<cluster>/`).
+    #[arg(long, default_value = DEFAULT_CLUSTER)]
+    pub cluster: String,
+    /// Zenoh JSON5 config file to start from (TLS, access control).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Seconds to wait for the coordinator to answer.
+    #[arg(long, default_value_t = 10.0)]
+    pub wait: f64,
+}
+
+impl ConnectArgs {
+    fn net(&self) -> NetConfig {
+        NetConfig {
+            mode: Mode::Client { connect: vec![self.connect.clone()] },
+            transport_lease_ms: None,
+            config_file: self.zenoh_config.clone(),
+        }
+    }
+}
+
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("starting the async runtime")
+}
+
+async fn connect(args: &ConnectArgs) -> anyhow::Result<Client> {
+    Client::connect_ready(&args.net(), &args.cluster, Duration::from_secs_f64(args.wait.max(0.1)))
+        .await
+        .with_context(|| format!("connecting to the coordinator at {}", args.connect))
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega coordinator
+
+#[derive(clap::Args, Debug)]
+pub struct CoordinatorArgs {
+    /// Endpoint to listen on as the Zenoh router (workers and the CLI connect here).
+    #[arg(long, default_value = DEFAULT_ENDPOINT)]
+    pub listen: String,
+    /// Instead of being the router: connect as a client to this router (a stand-alone `zenohd`).
+    #[arg(long, conflicts_with = "listen")]
+    pub router: Option<String>,
+    /// State directory (`state.redb`, `shards/`, `uploads/`).
+    #[arg(long)]
+    pub state: PathBuf,
+    #[arg(long, default_value = DEFAULT_CLUSTER)]
+    pub cluster: String,
+    /// Lease duration in ms (workers renew every third of it) [env: VEGA_LEASE_MS].
+    #[arg(long)]
+    pub lease_ms: Option<u64>,
+    /// Attempts per shard before it fails with its last error [env: VEGA_MAX_ATTEMPTS].
+    #[arg(long)]
+    pub max_attempts: Option<u32>,
+    /// Zenoh transport lease in ms (how fast a stopped worker is noticed) [env: VEGA_TRANSPORT_LEASE_MS].
+    #[arg(long)]
+    pub transport_lease_ms: Option<u64>,
+    /// Zenoh JSON5 config file to start from (TLS, access control).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+fn coordinator_config(args: &CoordinatorArgs) -> anyhow::Result<CoordinatorConfig> {
+    let mut cfg = CoordinatorConfig::new(&args.listen, &args.state)?;
+    if let Some(r) = &args.router {
+        cfg.net.mode = Mode::Client { connect: vec![r.clone()] };
+    }
+    cfg.cluster = args.cluster.clone();
+    if let Some(v) = args.lease_ms {
+        cfg.lease_ms = v;
+    }
+    if let Some(v) = args.max_attempts {
+        cfg.max_attempts = v;
+    }
+    if args.transport_lease_ms.is_some() {
+        cfg.net.transport_lease_ms = args.transport_lease_ms;
+    }
+    cfg.net.config_file = args.zenoh_config.clone();
+    Ok(cfg)
+}
+
+async fn stop_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    match (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) {
+        (Ok(mut t), Ok(mut i)) => {
+            tokio::select! {
+                _ = t.recv() => {}
+                _ = i.recv() => {}
+            }
+        }
+        _ => std::future::pending::<()>().await,
+    }
+}
+
+pub fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
+    let cfg = coordinator_config(&args)?;
+    runtime()?.block_on(async move {
+        let where_ = match &cfg.net.mode {
+            Mode::Router { listen } => format!("router on {}", listen.join(", ")),
+            Mode::Client { connect } => format!("client of {}", connect.join(", ")),
+        };
+        let coord = Coordinator::start(cfg.clone()).await.context("starting the coordinator")?;
+        eprintln!(
+            "vega coordinator: {where_}, cluster `{}`, state {}, lease {} ms, {} attempts",
+            cfg.cluster,
+            cfg.state_dir.display(),
+            cfg.lease_ms,
+            cfg.max_attempts
+        );
+        coord.serve_until(stop_signal()).await?;
+        eprintln!("vega coordinator: stopped");
+        Ok(())
+    })
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega worker
+
+#[derive(clap::Args, Debug)]
+pub struct WorkerArgs {
+    /// Zenoh endpoint of the coordinator / router.
+    #[arg(long, default_value = DEFAULT_ENDPOINT)]
+    pub connect: String,
+    /// Pipeline threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Where shards are written before upload.
+    #[arg(long, default_value = ".vega-worker")]
+    pub work_dir: PathBuf,
+    #[arg(long, default_value = DEFAULT_CLUSTER)]
+    pub cluster: String,
+    /// Worker id (default: host-pid-random).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Zenoh transport lease in ms [env: VEGA_TRANSPORT_LEASE_MS].
+    #[arg(long)]
+    pub transport_lease_ms: Option<u64>,
+    /// Zenoh JSON5 config file to start from (TLS).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Exit after this many leases.
+    #[arg(long)]
+    pub max_shards: Option<u64>,
+    /// Exit after this many seconds without work.
+    #[arg(long)]
+    pub exit_when_idle: Option<f64>,
+}
+
+/// The real pipeline behind the lease loop.
+pub struct PipelineRunner;
+
+impl ShardRunner for PipelineRunner {
+    fn check(&self, spec: &JobSpec) -> Result<(), String> {
+        vega_worker::pipeline::check_source(spec).map_err(|e| e.to_string())
+    }
+
+    fn run(
+        &self,
+        spec: &JobSpec,
+        shard: &ShardPlan,
+        out_dir: &Path,
+        progress: &(dyn Fn(RunProgress) + Sync),
+        cancel: &AtomicBool,
+    ) -> Result<RunOutput, RunError> {
+        std::fs::create_dir_all(out_dir).map_err(|e| RunError::Failed(format!("create {}: {e}", out_dir.display())))?;
+        let p = |sp: vega_worker::pipeline::ShardProgress| {
+            progress(RunProgress { frames_done: sp.frames_done, rejects: sp.rejects, frames_total: sp.frames_total })
+        };
+        match vega_worker::pipeline::run_shard(spec, shard, out_dir, &p, cancel) {
+            Ok(o) => Ok(RunOutput {
+                path: o.path,
+                digest_hex: o.digest_hex,
+                bytes: o.bytes,
+                n_frames: o.n_frames,
+                n_rejects: o.n_rejects,
+                rejects_by_reason: o.rejects_by_reason,
+            }),
+            Err(vega_worker::WorkerError::Cancelled) => Err(RunError::Cancelled),
+            Err(e) => Err(RunError::Failed(e.to_string())),
+        }
+    }
+}
+
+pub fn run_worker(args: WorkerArgs) -> anyhow::Result<()> {
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("configuring worker threads")?;
+    }
+    let transport_lease_ms = match args.transport_lease_ms {
+        Some(v) => Some(v),
+        None => vega_coordinator::net::env_ms("VEGA_TRANSPORT_LEASE_MS")?,
+    };
+    let cfg = LeaseConfig {
+        connect: vec![args.connect.clone()],
+        cluster: args.cluster.clone(),
+        worker_id: args.id.clone().unwrap_or_else(lease::default_worker_id),
+        work_dir: args.work_dir.clone(),
+        transport_lease_ms,
+        zenoh_config: args.zenoh_config.clone(),
+        max_shards: args.max_shards,
+        exit_when_idle: args.exit_when_idle.map(Duration::from_secs_f64),
+    };
+    runtime()?.block_on(async move {
+        let (tx, rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            stop_signal().await;
+            let _ = tx.send(true);
+        });
+        let id = cfg.worker_id.clone();
+        eprintln!("vega worker {id}: connecting to {}", args.connect);
+        let stats = lease::run_lease_loop(cfg, Arc::new(PipelineRunner), rx).await?;
+        eprintln!(
+            "vega worker {id}: stopped after {} lease(s): {} accepted, {} duplicate, {} ignored, {} failed, {} abandoned",
+            stats.leases, stats.accepted, stats.duplicates, stats.ignored, stats.failed, stats.abandoned
+        );
+        Ok(())
+    })
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega submit / cancel
+
+#[derive(clap::Args, Debug)]
+pub struct SubmitArgs {
+    /// The job spec (TOML; `vega generate --print-default-config` shows every field).
+    pub spec: PathBuf,
+    #[command(flatten)]
+    pub net: ConnectArgs,
+    /// Print `{"job": ID, "shards": N, "frames": N}`.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Reads and validates a spec here, so a bad one fails before any network (the coordinator checks again).
+fn read_spec(path: &Path) -> anyhow::Result<JobSpec> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    JobSpec::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+}
+
+pub fn run_submit(args: SubmitArgs) -> anyhow::Result<()> {
+    let spec = read_spec(&args.spec)?;
+    runtime()?.block_on(async move {
+        let c = connect(&args.net).await?;
+        let r = c.submit(&spec.to_toml_string()).await.context("submitting the job")?;
+        if args.json {
+            println!("{}", serde_json::json!({"job": r.job_id, "shards": r.n_shards, "frames": r.n_frames}));
+        } else {
+            println!("{}", r.job_id);
+            eprintln!("job {}: {} frames in {} shards", r.job_id, r.n_frames, r.n_shards);
+        }
+        c.close().await;
+        Ok(())
+    })
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CancelArgs {
+    pub job: u64,
+    #[command(flatten)]
+    pub net: ConnectArgs,
+}
+
+pub fn run_cancel(args: CancelArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async move {
+        let c = connect(&args.net).await?;
+        let r = c.cancel(args.job).await?;
+        if r.cancelled {
+            eprintln!("job {}: cancelled", args.job);
+        } else {
+            eprintln!("job {}: already {}", args.job, r.state.as_str());
+        }
+        c.close().await;
+        Ok(())
+    })
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega status
+
+#[derive(clap::Args, Debug)]
+pub struct StatusArgs {
+    /// One job (default: all).
+    pub job: Option<u64>,
+    /// Redraw until the job(s) finish.
+    #[arg(long)]
+    pub watch: bool,
+    /// Print the coordinator's status reply as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Redraw interval in seconds for `--watch`.
+    #[arg(long, default_value_t = 1.0)]
+    pub interval: f64,
+    #[command(flatten)]
+    pub net: ConnectArgs,
+}
+
+fn bar(frac: f64, width: usize) -> String {
+    let n = ((frac.clamp(0.0, 1.0)) * width as f64).round() as usize;
+    format!("[{}{}]", "#".repeat(n), "-".repeat(width - n))
+}
+
+fn fmt_eta(secs: f64) -> String {
+    if !secs.is_finite() || secs < 0.0 {
+        return "--".into();
+    }
+    let s = secs.round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// Human-readable status.
+pub fn render_status(st: &StatusReply) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let alive = st.workers.iter().filter(|w| w.alive).count();
+    let _ = writeln!(o, "workers: {alive} alive, {} known; lease {} ms", st.workers.len(), st.lease_ms);
+    for j in &st.jobs {
+        let frac = if j.frames_total > 0 { j.frames_done as f64 / j.frames_total as f64 } else { 1.0 };
+        let eta = if j.frames_per_s > 0.0 { (j.frames_total - j.frames_done.min(j.frames_total)) as f64 / j.frames_per_s } else { f64::NAN };
+        let _ = writeln!(
+            o,
+            "job {} [{}] prio {} {} seed {}: {} {:5.1}%  {}/{} frames  {:.2} frames/s  ETA {}",
+            j.id,
+            j.state.as_str(),
+            j.priority,
+            j.source,
+            j.seed,
+            bar(frac, 30),
+            100.0 * frac,
+            j.frames_done,
+            j.frames_total,
+            j.frames_per_s,
+            if j.state == JobState::Running { fmt_eta(eta) } else { "-".into() },
+        );
+        let _ = writeln!(
+            o,
+            "  shards: {} done, {} leased, {} pending, {} failed of {}; {} frames kept, {} rejected",
+            j.shards_done, j.shards_leased, j.shards_pending, j.shards_failed, j.n_shards, j.frames_kept, j.rejects
+        );
+        if !j.rejects_by_reason.is_empty() {
+            let r: Vec<String> = j.rejects_by_reason.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            let _ = writeln!(o, "  rejects by reason: {}", r.join(", "));
+        }
+        for s in j.shards.iter().filter(|s| s.state == ShardState::Leased) {
+            let n = (s.frame_end - s.frame_start).max(1);
+            let _ = writeln!(
+                o,
+                "    shard {:5} {} {:3}/{:<3} frames {:.2} f/s attempt {} on {}",
+                s.index,
+                bar(s.frames_done as f64 / n as f64, 20),
+                s.frames_done,
+                n,
+                s.frames_per_s,
+                s.attempts,
+                s.worker.as_deref().unwrap_or("?")
+            );
+        }
+        for (i, e) in &j.failed {
+            let _ = writeln!(o, "  FAILED shard {i}: {e}");
+        }
+    }
+    o
+}
+
+pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async move {
+        let c = connect(&args.net).await?;
+        loop {
+            let st = c.status(args.job, true).await?;
+            if args.json {
+                println!("{}", serde_json::to_string(&st)?);
+            } else {
+                if args.watch {
+                    print!("\x1b[2J\x1b[H");
+                }
+                print!("{}", render_status(&st));
+            }
+            let all_done = st.jobs.iter().all(|j| j.state.is_terminal());
+            if !args.watch || all_done {
+                break;
+            }
+            tokio::time::sleep(Duration::from_secs_f64(args.interval.max(0.1))).await;
+        }
+        c.close().await;
+        Ok(())
+    })
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega pull
+
+#[derive(clap::Args, Debug)]
+pub struct PullArgs {
+    pub job: u64,
+    /// Destination directory.
+    #[arg(long)]
+    pub to: PathBuf,
+    /// Keep pulling until the job finishes.
+    #[arg(long)]
+    pub follow: bool,
+    #[command(flatten)]
+    pub net: ConnectArgs,
+}
+
+pub fn run_pull(args: PullArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async move {
+        let c = connect(&args.net).await?;
+        let mut total = vega_coordinator::client::PullSummary::default();
+        loop {
+            let state = c.status(Some(args.job), false).await?.jobs.remove(0).state;
+            let s = c
+                .pull_job(args.job, &args.to, |i, o| match o {
+                    PullOutcome::Fetched { bytes, resumed_from, .. } if *resumed_from > 0 => {
+                        eprintln!("shard {i}: {bytes} bytes (resumed at {resumed_from})")
+                    }
+                    PullOutcome::Fetched { bytes, .. } => eprintln!("shard {i}: {bytes} bytes"),
+                    PullOutcome::Skipped { .. } => {}
+                })
+                .await?;
+            total.fetched += s.fetched;
+            total.bytes += s.bytes;
+            total.skipped = s.skipped;
+            total.not_ready = s.not_ready;
+            total.failed = s.failed;
+            if !args.follow || state.is_terminal() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+        eprintln!(
+            "job {}: {} shard(s) fetched ({} bytes), {} already here, {} not done yet, {} failed -> {}",
+            args.job,
+            total.fetched,
+            total.bytes,
+            total.skipped,
+            total.not_ready,
+            total.failed,
+            args.to.display()
+        );
+        c.close().await;
+        Ok(())
+    })
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega up
+
+#[derive(clap::Args, Debug)]
+pub struct UpArgs {
+    /// Worker processes.
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    /// Frame source (overrides the config's `source`).
+    #[arg(long)]
+    pub source: Option<String>,
+    /// Number of frames (overrides `frame_end`).
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// Job seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Frames per shard.
+    #[arg(long)]
+    pub frames_per_shard: Option<u32>,
+    /// TOML job spec.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output directory (shards, `job.json`; coordinator state in `OUT/.vega-coordinator/`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Threads in total, split between the workers (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Lease duration in ms.
+    #[arg(long)]
+    pub lease_ms: Option<u64>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+struct Children(Vec<Child>);
+
+impl Children {
+    fn alive(&mut self) -> usize {
+        self.0.iter_mut().filter(|c| matches!(c.try_wait(), Ok(None))).count()
+    }
+
+    /// SIGTERM, then SIGKILL after `grace`.
+    fn stop(&mut self, grace: Duration) {
+        for c in &mut self.0 {
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = Command::new("kill").arg("-TERM").arg(c.id().to_string()).stderr(Stdio::null()).status();
+            }
+        }
+        let t0 = Instant::now();
+        while self.alive() > 0 && t0.elapsed() < grace {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        for c in &mut self.0 {
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = c.kill();
+            }
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(5));
+    }
+}
+
+fn free_loopback_endpoint() -> anyhow::Result<String> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
+    Ok(format!("tcp/127.0.0.1:{}", l.local_addr()?.port()))
+}
+
+/// Writes `DIR/job.json` from a final status (same layout as `vega generate`'s, plus cluster fields).
+fn write_job_json(dir: &Path, spec: &JobSpec, j: &JobStatus, elapsed_s: f64, workers: usize) -> anyhow::Result<()> {
+    let shards: Vec<serde_json::Value> = j
+        .shards
+        .iter()
+        .map(|s| {
+            serde_json::json!({
+                "index": s.index,
+                "file": format!("shard-{:05}.mcap", s.index),
+                "frame_start": s.frame_start,
+                "frame_end": s.frame_end,
+                "state": s.state.as_str(),
+                "attempts": s.attempts,
+                "frames": (s.frame_end - s.frame_start).saturating_sub(s.rejects),
+                "rejects": s.rejects,
+                "bytes": s.bytes,
+                "blake3": s.digest_hex,
+                "error": s.last_error.as_ref().filter(|_| s.state == ShardState::Failed),
+            })
+        })
+        .collect();
+    let bytes: u64 = j.shards.iter().map(|s| s.bytes).sum();
+    let summary = serde_json::json!({
+        "spec": spec,
+        "job": j.id,
+        "state": j.state.as_str(),
+        "frames_requested": j.frames_total,
+        "frames_written": j.frames_kept,
+        "frames_rejected": j.rejects,
+        "rejects_by_reason": j.rejects_by_reason,
+        "shards": shards,
+        "shards_failed": j.failed.iter().map(|(i, e)| serde_json::json!({"index": i, "error": e})).collect::<Vec<_>>(),
+        "bytes": bytes,
+        "elapsed_s": elapsed_s,
+        "frames_per_s": j.frames_total as f64 / elapsed_s.max(1e-9),
+        "workers": workers,
+    });
+    let path = dir.join("job.json");
+    let tmp = dir.join(".job.json.tmp");
+    std::fs::write(&tmp, serde_json::to_string_pretty(&summary)? + "\n").with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+pub fn run_up(args: UpArgs) -> anyhow::Result<()> {
+    if args.workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    let spec = super::generate::job_spec(args.config.as_deref(), args.source.clone(), args.frames, args.seed, args.frames_per_shard)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out = std::fs::canonicalize(&args.out)?;
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let total_threads = args.threads.unwrap_or(cores).max(1);
+    let per_worker = (total_threads / args.workers).max(1);
+    let exe = std::env::current_exe().context("locating the vega binary")?;
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let state_dir = out.join(".vega-coordinator");
+        let mut coord = None;
+        let mut endpoint = String::new();
+        for _ in 0..5 {
+            endpoint = free_loopback_endpoint()?;
+            let mut cfg = CoordinatorConfig::new(&endpoint, &state_dir)?;
+            cfg.cluster = "up".into();
+            if let Some(l) = args.lease_ms {
+                cfg.lease_ms = l;
+            }
+            match Coordinator::start(cfg).await {
+                Ok(c) => {
+                    coord = Some(c);
+                    break;
+                }
+                Err(e) => eprintln!("vega up: coordinator on {endpoint}: {e}; trying another port"),
+            }
+        }
+        let coord = coord.context("could not start the coordinator")?;
+        let mut children = Children(Vec::new());
+        for i in 0..args.workers {
+            let work = out.join(".vega-work").join(format!("w{i}"));
+            let child = Command::new(&exe)
+                .arg("worker")
+                .args(["--connect", &endpoint, "--cluster", "up", "--threads", &per_worker.to_string()])
+                .arg("--work-dir")
+                .arg(&work)
+                .args(["--id", &format!("up-w{i}-{}", std::process::id())])
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(if args.quiet { Stdio::null() } else { Stdio::inherit() })
+                .spawn()
+                .with_context(|| format!("spawning worker {i} ({})", exe.display()))?;
+            children.0.push(child);
+        }
+        let result = drive_up(&args, &spec, &endpoint, &out, &mut children).await;
+        children.stop(Duration::from_secs(10));
+        let _ = coord.stop().await;
+        result
+    })
+}
+
+async fn drive_up(args: &UpArgs, spec: &JobSpec, endpoint: &str, out: &Path, children: &mut Children) -> anyhow::Result<()> {
+    let net = NetConfig::client(endpoint);
+    let c = Client::connect_ready(&net, "up", Duration::from_secs(20)).await?;
+    let started = Instant::now();
+    // Resume: a previous `vega up` into the same OUT with the same spec left its job in the state
+    // directory; reuse it (finished shards stay finished). Other unfinished jobs there are cancelled.
+    let toml = spec.to_toml_string();
+    let previous = c.status(None, false).await?.jobs;
+    let mut reuse = None;
+    for j in &previous {
+        if j.state == JobState::Running && j.spec_toml == toml && reuse.is_none() {
+            reuse = Some(j.clone());
+        } else if j.state == JobState::Running {
+            c.cancel(j.id).await?;
+        }
+    }
+    let sub = match reuse {
+        Some(j) => {
+            if !args.quiet {
+                eprintln!("vega up: resuming job {} ({} of {} shards already done)", j.id, j.shards_done, j.n_shards);
+            }
+            vega_coordinator::protocol::SubmitReply { job_id: j.id, n_shards: j.n_shards, n_frames: j.frames_total }
+        }
+        None => c.submit(&toml).await.context("submitting the job")?,
+    };
+    if sub.n_shards < args.workers as u32 && !args.quiet {
+        eprintln!("vega up: only {} shard(s) for {} workers; use --frames-per-shard to split finer", sub.n_shards, args.workers);
+    }
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(sub.n_frames) };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.enable_steady_tick(Duration::from_millis(200));
+    let interrupted = Arc::new(AtomicBool::new(false));
+    let flag = interrupted.clone();
+    tokio::spawn(async move {
+        stop_signal().await;
+        flag.store(true, Ordering::Relaxed);
+    });
+    let mut pulled = vega_coordinator::client::PullSummary::default();
+    let mut last_pull = Instant::now();
+    let job = loop {
+        if interrupted.load(Ordering::Relaxed) {
+            bar.abandon();
+            bail!("interrupted; the job's state is kept in {}", out.join(".vega-coordinator").display());
+        }
+        let j = match c.status(Some(sub.job_id), false).await {
+            Ok(mut st) => st.jobs.remove(0),
+            Err(e) => {
+                bar.abandon();
+                return Err(e).context("asking the coordinator for progress");
+            }
+        };
+        let elapsed = started.elapsed().as_secs_f64().max(1e-3);
+        bar.set_position(j.frames_done.min(j.frames_total));
+        bar.set_message(format!(
+            "{:.2} frames/s  shards {}/{} ({} leased, {} failed)  rejects {}  workers {}",
+            j.frames_done as f64 / elapsed,
+            j.shards_done,
+            j.n_shards,
+            j.shards_leased,
+            j.shards_failed,
+            j.rejects,
+            children.alive()
+        ));
+        if j.state.is_terminal() {
+            break j;
+        }
+        if children.alive() == 0 {
+            bar.abandon();
+            bail!("every worker process exited before the job finished");
+        }
+        // Pull finished shards as they come, so the end is quick.
+        if last_pull.elapsed() > Duration::from_secs(2) && j.shards_done > pulled.fetched + pulled.skipped {
+            let s = c.pull_job(sub.job_id, out, |_, _| {}).await?;
+            pulled.fetched = s.fetched + s.skipped;
+            last_pull = Instant::now();
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    bar.finish_and_clear();
+    let s = c.pull_job(sub.job_id, out, |_, _| {}).await.context("pulling shards")?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let final_status = c.status(Some(sub.job_id), true).await?.jobs.remove(0);
+    write_job_json(out, spec, &final_status, elapsed, args.workers)?;
+    c.close().await;
+    let _ = s;
+    if !args.quiet {
+        eprintln!(
+            "{} frames ({} written, {} rejected) in {elapsed:.1} s = {:.2} frames/s with {} workers; {} shards -> {}",
+            job.frames_total,
+            final_status.frames_kept,
+            final_status.rejects,
+            job.frames_total as f64 / elapsed.max(1e-9),
+            args.workers,
+            final_status.n_shards,
+            out.display()
+        );
+    }
+    match final_status.state {
+        JobState::Done => Ok(()),
+        JobState::Failed => {
+            let lines: Vec<String> = final_status.failed.iter().map(|(i, e)| format!("shard {i}: {e}")).collect();
+            bail!("{} shard(s) failed:\n  {}", lines.len(), lines.join("\n  "))
+        }
+        other => bail!("job ended {}", other.as_str()),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// vega bench cluster
+
+#[derive(clap::Args, Debug)]
+pub struct BenchClusterArgs {
+    #[arg(long)]
+    pub json: bool,
+    /// Simulated workers for the lease/progress throughput test.
+    #[arg(long, default_value_t = 64)]
+    pub sim_workers: usize,
+    /// Renewals per lease in the throughput test.
+    #[arg(long, default_value_t = 20)]
+    pub renews_per_lease: usize,
+    /// Seconds of the throughput test.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Frames of the big job whose coordinator RSS is measured.
+    #[arg(long, default_value_t = 250_000)]
+    pub rss_frames: u64,
+    /// Frames of the end-to-end comparison (`vega up --workers 2` vs `vega generate`); 0 skips it.
+    #[arg(long, default_value_t = 16)]
+    pub e2e_frames: u64,
+    /// Frames per shard in the end-to-end comparison.
+    #[arg(long, default_value_t = 2)]
+    pub e2e_frames_per_shard: u32,
+    /// Job spec for the end-to-end comparison.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+fn rss_kb(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()
+}
+
+fn bench_tmp(name: &str) -> anyhow::Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("vega-bench-cluster-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}
+
+/// Simulated workers hammering a coordinator with lease + renew + complete (shared output, tiny files).
+async fn bench_throughput(args: &BenchClusterArgs) -> anyhow::Result<serde_json::Value> {
+    use vega_coordinator::protocol::*;
+    let dir = bench_tmp("throughput")?;
+    let ep = free_loopback_endpoint()?;
+    let mut cfg = CoordinatorConfig::new(&ep, &dir.join("state"))?;
+    cfg.cluster = "bench".into();
+    cfg.lease_ms = 60_000;
+    let coord = Coordinator::start(cfg).await?;
+    let shared = dir.join("shared");
+    std::fs::create_dir_all(&shared)?;
+    let sessions = 4usize;
+    let mut clients = Vec::new();
+    for _ in 0..sessions {
+        clients.push(Arc::new(Client::connect_ready(&NetConfig::client(&ep), "bench", Duration::from_secs(20)).await?));
+    }
+    let spec = format!(
+        "source = \"synthetic\"\nframe_start = 0\nframe_end = 10000000\nframes_per_shard = 1\noutput = \"{}\"\n",
+        shared.display()
+    );
+    let sub = clients[0].submit(&spec).await?;
+    let deadline = Instant::now() + Duration::from_secs_f64(args.seconds.max(0.5));
+    let counts = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let leases = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for w in 0..args.sim_workers {
+        let c = clients[w % sessions].clone();
+        let counts = counts.clone();
+        let leases = leases.clone();
+        let shared = shared.clone();
+        let renews = args.renews_per_lease;
+        tasks.push(tokio::spawn(async move {
+            let worker = format!("sim{w}");
+            while Instant::now() < deadline {
+                let r: LeaseReply = c.rpc(method::LEASE, &LeaseRequest { worker: worker.clone(), protocol: PROTOCOL_VERSION }).await?;
+                counts.fetch_add(1, Ordering::Relaxed);
+                let Some(g) = r.grant else { continue };
+                leases.fetch_add(1, Ordering::Relaxed);
+                for k in 0..renews {
+                    let req = RenewRequest {
+                        worker: worker.clone(),
+                        lease_id: g.lease_id,
+                        job_id: g.job_id,
+                        shard: g.shard.index,
+                        frames_done: k as u64,
+                        rejects: 0,
+                        frames_total: 1,
+                        frames_per_s: 1.0,
+                    };
+                    let _: RenewReply = c.rpc(method::RENEW, &req).await?;
+                    counts.fetch_add(1, Ordering::Relaxed);
+                }
+                let path = shared.join(g.shard.file_name());
+                let bytes = g.shard.index.to_le_bytes();
+                std::fs::write(&path, bytes)?;
+                let req = CompleteRequest {
+                    worker: worker.clone(),
+                    lease_id: g.lease_id,
+                    job_id: g.job_id,
+                    shard: g.shard.index,
+                    digest_hex: blake3::hash(&bytes).to_hex().to_string(),
+                    bytes: 4,
+                    n_frames: 1,
+                    n_rejects: 0,
+                    rejects_by_reason: BTreeMap::new(),
+                    shared_path: Some(path.to_string_lossy().into_owned()),
+                };
+                let r: CompleteReply = c.rpc(method::COMPLETE, &req).await?;
+                anyhow::ensure!(r.outcome == CompleteOutcome::Accepted, "completion not accepted: {:?}", r.outcome);
+                counts.fetch_add(1, Ordering::Relaxed);
+            }
+            anyhow::Ok(())
+        }));
+    }
+    for t in tasks {
+        t.await??;
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    let n = counts.load(Ordering::Relaxed);
+    let st = clients[0].status(Some(sub.job_id), false).await?;
+    let done = st.jobs[0].shards_done;
+    for c in clients {
+        if let Ok(c) = Arc::try_unwrap(c) {
+            c.close().await;
+        }
+    }
+    coord.stop().await?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(serde_json::json!({
+        "sim_workers": args.sim_workers,
+        "messages": n,
+        "seconds": elapsed,
+        "messages_per_s": n as f64 / elapsed,
+        "leases": leases.load(Ordering::Relaxed),
+        "shards_completed": done,
+        "goal_messages_per_s": 10_000,
+    }))
+}
+
+/// RSS of a `vega coordinator` child holding a big job, after planning it and leasing some shards.
+async fn bench_rss(args: &BenchClusterArgs, frames_per_shard: u32) -> anyhow::Result<serde_json::Value> {
+    let dir = bench_tmp(&format!("rss{frames_per_shard}"))?;
+    let ep = free_loopback_endpoint()?;
+    let exe = std::env::current_exe()?;
+    let mut child = Command::new(&exe)
+        .arg("coordinator")
+        .args(["--listen", &ep, "--cluster", "bench"])
+        .arg("--state")
+        .arg(dir.join("state"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()?;
+    let pid = child.id();
+    let result = async {
+        let mut c = Client::connect_ready(&NetConfig::client(&ep), "bench", Duration::from_secs(30)).await?;
+        c.timeout = Duration::from_secs(120);
+        let idle_kb = rss_kb(pid).unwrap_or(0);
+        let spec = format!(
+            "source = \"synthetic\"\nframe_start = 0\nframe_end = {}\nframes_per_shard = {frames_per_shard}\n",
+            args.rss_frames
+        );
+        let t0 = Instant::now();
+        let sub = c.submit(&spec).await?;
+        let submit_s = t0.elapsed().as_secs_f64();
+        use vega_coordinator::protocol::*;
+        for i in 0..100 {
+            let _: LeaseReply = c.rpc(method::LEASE, &LeaseRequest { worker: format!("r{i}"), protocol: PROTOCOL_VERSION }).await?;
+        }
+        let _ = c.status(Some(sub.job_id), false).await?;
+        let kb = rss_kb(pid).unwrap_or(0);
+        c.close().await;
+        anyhow::Ok(serde_json::json!({
+            "frames": args.rss_frames,
+            "frames_per_shard": frames_per_shard,
+            "shards": sub.n_shards,
+            "submit_s": submit_s,
+            "rss_idle_mb": idle_kb as f64 / 1024.0,
+            "rss_mb": kb as f64 / 1024.0,
+            "goal_rss_mb": 200,
+        }))
+    }
+    .await;
+    let _ = Command::new("kill").arg("-TERM").arg(pid.to_string()).stderr(Stdio::null()).status();
+    let _ = child.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
+fn bench_e2e(args: &BenchClusterArgs) -> anyhow::Result<serde_json::Value> {
+    let exe = std::env::current_exe()?;
+    let dir = bench_tmp("e2e")?;
+    let mut common: Vec<String> = vec![
+        "--frames".into(),
+        args.e2e_frames.to_string(),
+        "--frames-per-shard".into(),
+        args.e2e_frames_per_shard.to_string(),
+        "--quiet".into(),
+    ];
+    if let Some(c) = &args.config {
+        common.push("--config".into());
+        common.push(c.to_string_lossy().into_owned());
+    }
+    let time = |sub: &str, extra: &[&str], out: &Path| -> anyhow::Result<f64> {
+        let t0 = Instant::now();
+        let st = Command::new(&exe).arg(sub).args(&common).args(extra).arg("--out").arg(out).stdin(Stdio::null()).status()?;
+        anyhow::ensure!(st.success(), "vega {sub} failed");
+        Ok(t0.elapsed().as_secs_f64())
+    };
+    let gen_s = time("generate", &[], &dir.join("generate"))?;
+    let up_s = time("up", &["--workers", "2"], &dir.join("up"))?;
+    let digests = |p: &Path| -> anyhow::Result<Vec<String>> {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("job.json"))?)?;
+        Ok(v["shards"].as_array().map(|a| a.iter().map(|s| s["blake3"].as_str().unwrap_or("").to_string()).collect()).unwrap_or_default())
+    };
+    let same = digests(&dir.join("generate"))? == digests(&dir.join("up"))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(serde_json::json!({
+        "frames": args.e2e_frames,
+        "frames_per_shard": args.e2e_frames_per_shard,
+        "generate_s": gen_s,
+        "up_2_workers_s": up_s,
+        "generate_frames_per_s": args.e2e_frames as f64 / gen_s,
+        "up_frames_per_s": args.e2e_frames as f64 / up_s,
+        "ratio": gen_s / up_s,
+        "digests_identical": same,
+        "goal_ratio": 0.9,
+    }))
+}
+
+pub fn run_bench_cluster(args: BenchClusterArgs) -> anyhow::Result<()> {
+    let rt = runtime()?;
+    let throughput = rt.block_on(bench_throughput(&args))?;
+    let rss_default = rt.block_on(bench_rss(&args, JobSpec::default().frames_per_shard))?;
+    let rss_one = rt.block_on(bench_rss(&args, 1))?;
+    let e2e = if args.e2e_frames > 0 { Some(bench_e2e(&args)?) } else { None };
+    let report = serde_json::json!({
+        "throughput": throughput,
+        "rss": [rss_default, rss_one],
+        "end_to_end": e2e,
+    });
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "coordinator: {:.0} messages/s with {} simulated workers (goal 10000)",
+            report["throughput"]["messages_per_s"].as_f64().unwrap_or(0.0),
+            args.sim_workers
+        );
+        for r in report["rss"].as_array().into_iter().flatten() {
+            println!(
+                "coordinator RSS with a {}-frame job in {} shards: {:.1} MB (goal 200)",
+                r["frames"], r["shards"], r["rss_mb"].as_f64().unwrap_or(0.0)
+            );
+        }
+        if let Some(e) = report["end_to_end"].as_object() {
+            println!(
+                "end to end: vega up --workers 2 {:.2} frames/s vs vega generate {:.2} frames/s = {:.2}x (goal 0.9x); digests identical: {}",
+                e["up_frames_per_s"].as_f64().unwrap_or(0.0),
+                e["generate_frames_per_s"].as_f64().unwrap_or(0.0),
+                e["ratio"].as_f64().unwrap_or(0.0),
+                e["digests_identical"]
+            );
+        }
+    }
+    Ok(())
+}

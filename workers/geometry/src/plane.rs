@@ -1,0 +1,480 @@
+//! Ground plane: RANSAC over floor-shaped hypotheses, then least-squares refinement on the full map.
+//!
+//! Each 3-point hypothesis is oriented toward the camera (offset > 0) and scored on a seeded subsample of
+//! the valid points: `inliers` within the threshold and `below`, the points clearly on the far side. A
+//! hypothesis is *floor-like* when its normal is within `max_tilt_deg` of the camera's up axis (−y), the
+//! camera height lies in range, it holds enough points and few points lie below it. The last condition is
+//! what makes the lowest plane win: a table top or a step with the real floor visible around it has that
+//! floor below it. Among floor-like hypotheses the most inliers win; the winner is refined by
+//! least squares (smallest eigenvector of the inliers' covariance) over the full map, `refine_iterations`
+//! times.
+
+use crate::rng::Stream;
+use crate::{GeometryParams, GeometryReject, GeometryScratch, GroundPlane, PointMap, RansacParams};
+use nalgebra::{Matrix3, SymmetricEigen};
+
+/// Valid points as structure-of-arrays, and the scoring subsample.
+#[derive(Debug, Default)]
+pub(crate) struct PlaneScratch {
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    sx: Vec<f32>,
+    sy: Vec<f32>,
+    sz: Vec<f32>,
+    pub(crate) n_valid: usize,
+}
+
+const TAG_SUBSAMPLE: u64 = 1;
+const TAG_HYPOTHESES: u64 = 2;
+/// Least-squares passes on the subsample before the full-map refinement.
+const SUBSAMPLE_REFINE_PASSES: usize = 4;
+
+/// Fits the floor plane of `pm` (camera frame). Same inputs and `seed` ⇒ the same plane.
+pub fn fit_ground_plane(
+    pm: &PointMap,
+    params: &RansacParams,
+    seed: u64,
+    scratch: &mut GeometryScratch,
+) -> Result<GroundPlane, GeometryReject> {
+    GeometryParams {
+        ransac: *params,
+        ..GeometryParams::default()
+    }
+    .validate()?;
+    fit_ground_plane_with(pm, params, seed, &mut scratch.plane)
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Hypothesis {
+    n: [f64; 3],
+    d: f64,
+    inliers: usize,
+    below: usize,
+}
+
+impl Hypothesis {
+    fn tilt_deg(&self) -> f64 {
+        (-self.n[1]).clamp(-1.0, 1.0).acos().to_degrees()
+    }
+}
+
+fn geometry_ok(n: &[f64; 3], d: f64, p: &RansacParams) -> bool {
+    -n[1] >= p.max_tilt_deg.to_radians().cos()
+        && d >= p.min_camera_height
+        && d <= p.max_camera_height
+}
+
+pub(crate) fn fit_ground_plane_with(
+    pm: &PointMap,
+    params: &RansacParams,
+    seed: u64,
+    s: &mut PlaneScratch,
+) -> Result<GroundPlane, GeometryReject> {
+    gather_valid(pm, s);
+    let n_valid = s.n_valid;
+    let min_valid = params.min_valid_points.max(3);
+    if n_valid < min_valid {
+        return Err(GeometryReject::TooFewValidPoints { n_valid, min_valid });
+    }
+    draw_subsample(params.subsample, seed, s);
+    let m = s.sx.len();
+    let needed = ((params.min_inlier_fraction * m as f64).ceil() as usize).max(3);
+    let max_below = (params.max_below_fraction * m as f64).floor() as usize;
+
+    let mut rng = Stream::new(seed, TAG_HYPOTHESES);
+    // Local triples: within a window of the row-major valid-point order, i.e. a band of nearby image rows.
+    let window = (n_valid / 12).max(32).min(n_valid);
+    let mut best_any: Option<Hypothesis> = None;
+    let mut best_ok: Option<Hypothesis> = None;
+    for it in 0..params.iterations {
+        let (i, j, k) = if it % 2 == 0 {
+            (rng.below(n_valid), rng.below(n_valid), rng.below(n_valid))
+        } else {
+            let i = rng.below(n_valid);
+            let lo = i.saturating_sub(window / 2).min(n_valid - window);
+            (i, lo + rng.below(window), lo + rng.below(window))
+        };
+        let Some((n, d)) = plane_through(s.point(i), s.point(j), s.point(k)) else {
+            continue;
+        };
+        let ok_geometry = geometry_ok(&n, d, params);
+        if !ok_geometry && best_ok.is_some() {
+            continue; // cannot win and the diagnosis is no longer needed
+        }
+        let (inliers, below) = score(
+            &s.sx,
+            &s.sy,
+            &s.sz,
+            &n,
+            d,
+            params.inlier_threshold,
+            params.below_margin,
+        );
+        let h = Hypothesis {
+            n,
+            d,
+            inliers,
+            below,
+        };
+        if best_any.is_none_or(|b| inliers > b.inliers) {
+            best_any = Some(h);
+        }
+        if ok_geometry
+            && inliers >= needed
+            && below <= max_below
+            && best_ok.is_none_or(|b| inliers > b.inliers)
+        {
+            best_ok = Some(h);
+        }
+    }
+
+    let Some(best) = best_ok else {
+        return Err(match best_any {
+            Some(b) if b.inliers >= needed => not_floor(&b, params, m, max_below),
+            b => GeometryReject::NoPlane {
+                best_inliers: b.map_or(0, |b| b.inliers),
+                n_scored: m,
+                needed,
+            },
+        });
+    };
+
+    // Refinement: least squares over the inliers. First a few cheap passes on the subsample polish the
+    // 3-point hypothesis, then `refine_iterations` passes over the full map. After each pass the band
+    // shrinks to 3× the RMS residual of the new fit (within [thr/4, thr]), so points of objects standing on
+    // the floor (a wall's foot, box bottoms) within the RANSAC threshold stop tilting the fit.
+    let (mut n, mut d) = (best.n, best.d);
+    let thr = params.inlier_threshold;
+    let mut band = thr;
+    let sample = (&s.sx[..], &s.sy[..], &s.sz[..]);
+    let full = (&s.xs[..], &s.ys[..], &s.zs[..]);
+    let passes = std::iter::repeat_n(sample, SUBSAMPLE_REFINE_PASSES)
+        .chain(std::iter::repeat_n(full, params.refine_iterations));
+    for (xs, ys, zs) in passes {
+        let mom = moments(xs, ys, zs, &n, d, band);
+        match mom.refit(&n) {
+            Some((n2, d2, lambda_min)) => {
+                (n, d) = (n2, d2);
+                band = (3.0 * lambda_min.max(0.0).sqrt()).clamp(thr / 4.0, thr);
+            }
+            None => break,
+        }
+    }
+    let fin = moments(&s.xs, &s.ys, &s.zs, &n, d, thr);
+    let tilt_deg = (-n[1]).clamp(-1.0, 1.0).acos().to_degrees();
+    let inlier_ratio = fin.count as f64 / n_valid as f64;
+    if !geometry_ok(&n, d, params) {
+        return Err(GeometryReject::NotFloorLike {
+            why: "the refined plane left the floor's tilt or camera-height range",
+            tilt_deg,
+            camera_height: d,
+            inlier_ratio,
+        });
+    }
+    let needed_full = params.min_inliers.max(3);
+    if fin.count < needed_full {
+        return Err(GeometryReject::NoPlane {
+            best_inliers: fin.count,
+            n_scored: n_valid,
+            needed: needed_full,
+        });
+    }
+    Ok(GroundPlane {
+        normal: n,
+        offset: d,
+        n_inliers: fin.count,
+        inlier_ratio,
+        rms_residual: (fin.sum_r2 / fin.count as f64).sqrt(),
+    })
+}
+
+fn not_floor(b: &Hypothesis, p: &RansacParams, m: usize, max_below: usize) -> GeometryReject {
+    let why = if -b.n[1] < p.max_tilt_deg.to_radians().cos() {
+        if b.n[1] > 0.0 && b.tilt_deg() > 180.0 - p.max_tilt_deg {
+            "it lies above the camera (a ceiling)"
+        } else {
+            "its normal is too far from the camera's up axis (a wall?)"
+        }
+    } else if b.d < p.min_camera_height || b.d > p.max_camera_height {
+        "the camera height above it is out of range"
+    } else if b.below > max_below {
+        "too many points lie below it (a table top?)"
+    } else {
+        "no floor-like plane has enough support"
+    };
+    GeometryReject::NotFloorLike {
+        why,
+        tilt_deg: b.tilt_deg(),
+        camera_height: b.d,
+        inlier_ratio: b.inliers as f64 / m as f64,
+    }
+}
+
+impl PlaneScratch {
+    #[inline]
+    fn point(&self, i: usize) -> [f64; 3] {
+        [self.xs[i] as f64, self.ys[i] as f64, self.zs[i] as f64]
+    }
+}
+
+/// Compacts the valid points into the SoA arrays, branch-free (each point is written, the cursor only
+/// advances past valid ones).
+fn gather_valid(pm: &PointMap, s: &mut PlaneScratch) {
+    let pts = pm.points();
+    let n = pts.len();
+    for v in [&mut s.xs, &mut s.ys, &mut s.zs] {
+        v.clear();
+        v.resize(n + 1, 0.0);
+    }
+    let (xs, ys, zs) = (&mut s.xs[..], &mut s.ys[..], &mut s.zs[..]);
+    let mut k = 0usize;
+    match pm.mask() {
+        Some(mask) => {
+            for (p, &m) in pts.iter().zip(mask) {
+                xs[k] = p[0];
+                ys[k] = p[1];
+                zs[k] = p[2];
+                k += ((m != 0) & all_finite(p)) as usize;
+            }
+        }
+        None => {
+            for p in pts {
+                xs[k] = p[0];
+                ys[k] = p[1];
+                zs[k] = p[2];
+                k += all_finite(p) as usize;
+            }
+        }
+    }
+    s.xs.truncate(k);
+    s.ys.truncate(k);
+    s.zs.truncate(k);
+    s.n_valid = k;
+}
+
+/// Whether all three coordinates are finite: `x − x` is 0 for finite `x` and NaN otherwise.
+#[inline(always)]
+#[allow(clippy::eq_op)] // x − x is the point: NaN for non-finite x
+pub(crate) fn all_finite(p: &[f32; 3]) -> bool {
+    (p[0] - p[0]) + (p[1] - p[1]) + (p[2] - p[2]) == 0.0
+}
+
+fn draw_subsample(size: usize, seed: u64, s: &mut PlaneScratch) {
+    s.sx.clear();
+    s.sy.clear();
+    s.sz.clear();
+    let n = s.n_valid;
+    if n <= size {
+        s.sx.extend_from_slice(&s.xs);
+        s.sy.extend_from_slice(&s.ys);
+        s.sz.extend_from_slice(&s.zs);
+        return;
+    }
+    let mut rng = Stream::new(seed, TAG_SUBSAMPLE);
+    for _ in 0..size {
+        let i = rng.below(n);
+        s.sx.push(s.xs[i]);
+        s.sy.push(s.ys[i]);
+        s.sz.push(s.zs[i]);
+    }
+}
+
+/// The plane through three points with its normal toward the origin (offset ≥ 0), or `None` when the
+/// points are (nearly) collinear.
+fn plane_through(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> Option<([f64; 3], f64)> {
+    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+    let n = [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ];
+    let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    let lu = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+    let lv = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    // sin of the angle at `a` ≥ 0.01 and a non-vanishing triangle
+    if !(norm > 1e-12 && norm >= 1e-2 * lu * lv) {
+        return None;
+    }
+    let mut n = [n[0] / norm, n[1] / norm, n[2] / norm];
+    let mut d = -(n[0] * a[0] + n[1] * a[1] + n[2] * a[2]);
+    if d < 0.0 {
+        n = [-n[0], -n[1], -n[2]];
+        d = -d;
+    }
+    d.is_finite().then_some((n, d))
+}
+
+/// (inliers, clearly-below) counts of plane `(n, d)` over the subsample; branch-free so it vectorises.
+fn score(
+    xs: &[f32],
+    ys: &[f32],
+    zs: &[f32],
+    n: &[f64; 3],
+    d: f64,
+    thr: f64,
+    margin: f64,
+) -> (usize, usize) {
+    let (nx, ny, nz, d) = (n[0] as f32, n[1] as f32, n[2] as f32, d as f32);
+    let (thr, margin) = (thr as f32, -(margin as f32));
+    let mut inl = [0u32; 8];
+    let mut below = [0u32; 8];
+    let len = xs.len().min(ys.len()).min(zs.len());
+    let (xs, ys, zs) = (&xs[..len], &ys[..len], &zs[..len]);
+    let chunks = len / 8;
+    for c in 0..chunks {
+        let (x, y, z) = (
+            &xs[c * 8..c * 8 + 8],
+            &ys[c * 8..c * 8 + 8],
+            &zs[c * 8..c * 8 + 8],
+        );
+        for l in 0..8 {
+            let r = nx * x[l] + ny * y[l] + nz * z[l] + d;
+            inl[l] += (r.abs() < thr) as u32;
+            below[l] += (r < margin) as u32;
+        }
+    }
+    let (mut ti, mut tb) = (
+        inl.iter().sum::<u32>() as usize,
+        below.iter().sum::<u32>() as usize,
+    );
+    for i in chunks * 8..len {
+        let r = nx * xs[i] + ny * ys[i] + nz * zs[i] + d;
+        ti += (r.abs() < thr) as usize;
+        tb += (r < margin) as usize;
+    }
+    (ti, tb)
+}
+
+/// First and second moments of the inliers of a plane, relative to a reference point near them.
+#[derive(Debug, Default)]
+struct Moments {
+    count: usize,
+    reference: [f64; 3],
+    /// Σ q, with q = p − reference
+    s1: [f64; 3],
+    /// Σ q qᵀ (xx, xy, xz, yy, yz, zz)
+    s2: [f64; 6],
+    /// Σ r² (residuals to the plane the moments were gathered for)
+    sum_r2: f64,
+}
+
+impl Moments {
+    /// The least-squares plane of the inliers, its normal on the side of `prev`, or `None` when
+    /// degenerate.
+    fn refit(&self, prev: &[f64; 3]) -> Option<([f64; 3], f64, f64)> {
+        if self.count < 3 {
+            return None;
+        }
+        let k = self.count as f64;
+        let m = [self.s1[0] / k, self.s1[1] / k, self.s1[2] / k];
+        let c = |a: usize, i: usize, j: usize| self.s2[a] / k - m[i] * m[j];
+        let cov = Matrix3::new(
+            c(0, 0, 0),
+            c(1, 0, 1),
+            c(2, 0, 2),
+            c(1, 0, 1),
+            c(3, 1, 1),
+            c(4, 1, 2),
+            c(2, 0, 2),
+            c(4, 1, 2),
+            c(5, 2, 2),
+        );
+        if !cov.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let eig = SymmetricEigen::try_new(cov, 1e-14, 10_000)?;
+        let mut imin = 0;
+        for i in 1..3 {
+            if eig.eigenvalues[i] < eig.eigenvalues[imin] {
+                imin = i;
+            }
+        }
+        let v = eig.eigenvectors.column(imin);
+        let norm = v.norm();
+        if !(norm > 0.0 && norm.is_finite()) {
+            return None;
+        }
+        let mut n = [v[0] / norm, v[1] / norm, v[2] / norm];
+        if n[0] * prev[0] + n[1] * prev[1] + n[2] * prev[2] < 0.0 {
+            n = [-n[0], -n[1], -n[2]];
+        }
+        let centroid = [
+            self.reference[0] + m[0],
+            self.reference[1] + m[1],
+            self.reference[2] + m[2],
+        ];
+        let d = -(n[0] * centroid[0] + n[1] * centroid[1] + n[2] * centroid[2]);
+        d.is_finite().then_some((n, d, eig.eigenvalues[imin]))
+    }
+}
+
+/// Moments of all points within `thr` of plane `(n, d)`, relative to the camera's foot on the plane (so
+/// values stay small). Per block of 512 points, one vectorised sweep writes the weighted coordinates to
+/// small arrays, then each sum is an 8-lane f32 dot product over the block, flushed into f64.
+fn moments(xs: &[f32], ys: &[f32], zs: &[f32], n: &[f64; 3], d: f64, thr: f64) -> Moments {
+    const B: usize = 512;
+    let reference = [-d * n[0], -d * n[1], -d * n[2]];
+    let (nx, ny, nz) = (n[0] as f32, n[1] as f32, n[2] as f32);
+    let (rx, ry, rz) = (
+        reference[0] as f32,
+        reference[1] as f32,
+        reference[2] as f32,
+    );
+    let thr = thr as f32;
+    let mut out = Moments {
+        reference,
+        ..Moments::default()
+    };
+    let len = xs.len().min(ys.len()).min(zs.len());
+    let (xs, ys, zs) = (&xs[..len], &ys[..len], &zs[..len]);
+    let (mut qx, mut qy, mut qz) = ([0f32; B], [0f32; B], [0f32; B]);
+    let (mut w, mut wx, mut wy, mut wz, mut wr) =
+        ([0f32; B], [0f32; B], [0f32; B], [0f32; B], [0f32; B]);
+    let ones = [1f32; B];
+    for ((bx, by), bz) in xs.chunks(B).zip(ys.chunks(B)).zip(zs.chunks(B)) {
+        let m = bx.len();
+        for i in 0..m {
+            let (x, y, z) = (bx[i] - rx, by[i] - ry, bz[i] - rz);
+            let r = nx * x + ny * y + nz * z;
+            let wi = if r.abs() < thr { 1.0 } else { 0.0 };
+            qx[i] = x;
+            qy[i] = y;
+            qz[i] = z;
+            w[i] = wi;
+            wx[i] = wi * x;
+            wy[i] = wi * y;
+            wz[i] = wi * z;
+            wr[i] = wi * r * r;
+        }
+        // a short last block: zero weights past its end
+        for a in [&mut w, &mut wx, &mut wy, &mut wz, &mut wr] {
+            a[m..].fill(0.0);
+        }
+        out.count += dot(&w, &ones).round() as usize;
+        out.s1[0] += dot(&wx, &ones);
+        out.s1[1] += dot(&wy, &ones);
+        out.s1[2] += dot(&wz, &ones);
+        out.s2[0] += dot(&wx, &qx);
+        out.s2[1] += dot(&wx, &qy);
+        out.s2[2] += dot(&wx, &qz);
+        out.s2[3] += dot(&wy, &qy);
+        out.s2[4] += dot(&wy, &qz);
+        out.s2[5] += dot(&wz, &qz);
+        out.sum_r2 += dot(&wr, &ones);
+    }
+    out
+}
+
+/// Σ a·b over a block in 8 f32 lanes (vectorises), returned in f64.
+#[inline]
+fn dot<const B: usize>(a: &[f32; B], b: &[f32; B]) -> f64 {
+    let mut acc = [0f32; 8];
+    for (ca, cb) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += ca[l] * cb[l];
+        }
+    }
+    acc.iter().map(|&v| v as f64).sum()
+}

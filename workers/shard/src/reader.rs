@@ -1,0 +1,685 @@
+//! The shard reader: validates the footer, summary and indexes once, then reads frames by id by seeking to
+//! the chunk that holds them.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use mcap::records::{ChunkIndex, Record};
+use prost::Message;
+use vega_proto::foxglove as fg;
+use vega_proto::vega;
+
+use crate::convert;
+use crate::records::{FrameRecord, RejectRecord, ShardMeta};
+use crate::writer::digest_file;
+use crate::{CHANNELS, FORMAT_NAME, FORMAT_VERSION, FRAME_PERIOD_NS, METADATA_NAME, Result, ShardError, io_err};
+
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+/// Footer record: opcode (1) + length (8) + summary_start (8) + summary_offset_start (8) + crc (4).
+const FOOTER_RECORD_LEN: u64 = 1 + 8 + 20;
+/// DataEnd record: opcode (1) + length (8) + crc (4).
+const DATA_END_RECORD_LEN: u64 = 1 + 8 + 4;
+/// Refuse chunks that claim to decompress to more than this (a corrupt size must not allocate gigabytes).
+const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
+/// Decompressed chunks kept (a frame's messages can straddle two chunks).
+const CHUNK_CACHE: usize = 2;
+
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const MESSAGE_INDEX: u8 = 0x07;
+    pub const CHUNK_INDEX: u8 = 0x08;
+    pub const STATISTICS: u8 = 0x0B;
+    pub const METADATA: u8 = 0x0C;
+    pub const METADATA_INDEX: u8 = 0x0D;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+// Channel positions in `CHANNELS`.
+const CH_IMAGE: usize = 0;
+const CH_ESDF: usize = 2;
+const CH_CLASSES: usize = 3;
+const CH_FRAME: usize = 6;
+const CH_GOALS: usize = 7;
+const CH_REJECT: usize = 8;
+
+/// Where one message lives: chunk number (in file order) and offset in the decompressed chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct MsgLoc {
+    chunk: usize,
+    offset: u64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct FrameLoc {
+    image: MsgLoc,
+    esdf: MsgLoc,
+    classes: MsgLoc,
+    info: MsgLoc,
+    goals: MsgLoc,
+}
+
+/// What the reader has done since it was opened (for tests and diagnostics).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ReadStats {
+    /// Chunks read from disk and decompressed.
+    pub chunks_decompressed: u64,
+    /// Chunk requests served from the cache.
+    pub chunk_cache_hits: u64,
+    /// Bytes read from the file (footer, summary, indexes, chunks).
+    pub bytes_read: u64,
+}
+
+/// An open shard. `Send + Sync`. It holds no file handle between reads (a bench of thousands of shards
+/// stays under the process's file limit); each chunk read opens the file, seeks and reads.
+pub struct ShardReader {
+    path: PathBuf,
+    file_len: u64,
+    summary_start: u64,
+    meta: ShardMeta,
+    chunks: Vec<ChunkIndex>,
+    channel_ids: [u16; CHANNELS.len()],
+    frames: BTreeMap<u64, FrameLoc>,
+    rejects: BTreeMap<u64, MsgLoc>,
+    cache: Mutex<Vec<(usize, Arc<Vec<u8>>)>>,
+    stats: Mutex<ReadStats>,
+}
+
+impl std::fmt::Debug for ShardReader {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ShardReader")
+            .field("path", &self.path)
+            .field("bytes", &self.file_len)
+            .field("frames", &self.frames.len())
+            .field("rejects", &self.rejects.len())
+            .field("chunks", &self.chunks.len())
+            .finish()
+    }
+}
+
+fn le_u16(b: &[u8], at: usize) -> u16 {
+    u16::from_le_bytes([b[at], b[at + 1]])
+}
+fn le_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(std::array::from_fn(|i| b[at + i]))
+}
+fn le_u64(b: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(std::array::from_fn(|i| b[at + i]))
+}
+
+/// Splits `buf` into records (opcode, body), checking every length against the buffer.
+fn records(buf: &[u8]) -> impl Iterator<Item = std::result::Result<(u8, &[u8]), String>> + '_ {
+    let mut pos = 0usize;
+    std::iter::from_fn(move || {
+        if pos >= buf.len() {
+            return None;
+        }
+        if buf.len() - pos < 9 {
+            pos = buf.len();
+            return Some(Err(format!("record header cut short at byte {pos}")));
+        }
+        let opcode = buf[pos];
+        let len = le_u64(buf, pos + 1);
+        let start = pos + 9;
+        if len > (buf.len() - start) as u64 {
+            let at = pos;
+            pos = buf.len();
+            return Some(Err(format!("record (opcode {opcode:#04x}) at {at} claims {len} bytes, only {} remain", buf.len() - start)));
+        }
+        pos = start + len as usize;
+        Some(Ok((opcode, &buf[start..pos])))
+    })
+}
+
+impl ShardReader {
+    /// Opens a shard: checks the magic at both ends, the footer, the summary CRC, the channels and schemas,
+    /// the `vega.job` metadata, and reads every chunk's message index (not the chunks).
+    pub fn open(path: impl AsRef<Path>) -> Result<ShardReader> {
+        let path = path.as_ref().to_path_buf();
+        let mut file = File::open(&path).map_err(io_err(&path))?;
+        let file_len = file.metadata().map_err(io_err(&path))?.len();
+        let corrupt = |why: String| ShardError::Corrupt { path: path.clone(), why };
+        let mut stats = ReadStats::default();
+        let mut read_at = |file: &mut File, offset: u64, len: u64| -> Result<Vec<u8>> {
+            read_exact_at(&path, file, file_len, offset, len, &mut stats)
+        };
+
+        let min_len = (MAGIC.len() as u64) * 2 + FOOTER_RECORD_LEN;
+        if file_len < min_len {
+            return Err(corrupt(format!("only {file_len} bytes, an MCAP file has at least {min_len}")));
+        }
+        let head = read_at(&mut file, 0, 8.min(file_len))?;
+        if head != MAGIC {
+            return Err(corrupt("does not start with the MCAP magic".into()));
+        }
+        let tail_len = FOOTER_RECORD_LEN + MAGIC.len() as u64;
+        let footer_pos = file_len - tail_len;
+        let tail = read_at(&mut file, footer_pos, tail_len)?;
+        if &tail[FOOTER_RECORD_LEN as usize..] != MAGIC {
+            return Err(corrupt("no MCAP magic at the end (the file is truncated or was never finished)".into()));
+        }
+        if tail[0] != op::FOOTER || le_u64(&tail, 1) != 20 {
+            return Err(corrupt("the footer record is malformed".into()));
+        }
+        let summary_start = le_u64(&tail, 9);
+        let summary_crc = le_u32(&tail, 25);
+        if summary_start == 0 {
+            return Err(corrupt("the file has no summary section (no indexes)".into()));
+        }
+        if summary_start < MAGIC.len() as u64 + DATA_END_RECORD_LEN || summary_start > footer_pos {
+            return Err(corrupt(format!("the footer points the summary at byte {summary_start}, outside the file")));
+        }
+        let summary = read_at(&mut file, summary_start, footer_pos - summary_start)?;
+        let mut h = crc32fast::Hasher::new();
+        h.update(&summary);
+        h.update(&tail[..25]);
+        let crc = h.finalize();
+        if crc != summary_crc {
+            return Err(corrupt(format!("summary CRC mismatch (stored {summary_crc:#010x}, computed {crc:#010x})")));
+        }
+
+        // The summary records.
+        let mut schemas: BTreeMap<u16, (String, String)> = BTreeMap::new();
+        let mut channels: BTreeMap<u16, (String, u16, String)> = BTreeMap::new();
+        let mut chunks: Vec<ChunkIndex> = Vec::new();
+        let mut stats_rec = None;
+        let mut meta_index = None;
+        for rec in records(&summary) {
+            let (opcode, body) = rec.map_err(|e| corrupt(format!("summary: {e}")))?;
+            if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::CHUNK_INDEX | op::STATISTICS | op::METADATA_INDEX) {
+                continue;
+            }
+            let parsed = mcap::parse_record(opcode, body).map_err(|e| corrupt(format!("summary record {opcode:#04x}: {e}")))?;
+            match parsed {
+                Record::Schema { header, .. } => {
+                    schemas.insert(header.id, (header.name, header.encoding));
+                }
+                Record::Channel(c) => {
+                    channels.insert(c.id, (c.topic, c.schema_id, c.message_encoding));
+                }
+                Record::ChunkIndex(ci) => chunks.push(ci),
+                Record::Statistics(s) => stats_rec = Some(s),
+                Record::MetadataIndex(mi) if mi.name == METADATA_NAME => meta_index = Some(mi),
+                _ => {}
+            }
+        }
+
+        // Channels and schemas.
+        let mut channel_ids = [0u16; CHANNELS.len()];
+        for (k, (topic, schema_name)) in CHANNELS.iter().enumerate() {
+            let found: Vec<_> = channels.iter().filter(|(_, c)| c.0 == *topic).collect();
+            let [(id, (_, schema_id, enc))] = found.as_slice() else {
+                return Err(corrupt(format!("{} channels on topic {topic}, expected one", found.len())));
+            };
+            let Some((sname, senc)) = schemas.get(schema_id) else {
+                return Err(corrupt(format!("channel {topic} refers to missing schema {schema_id}")));
+            };
+            if sname != schema_name || senc != "protobuf" || enc != "protobuf" {
+                return Err(corrupt(format!("channel {topic} has schema {sname} ({senc}/{enc}), expected {schema_name} (protobuf)")));
+            }
+            channel_ids[k] = **id;
+        }
+
+        // Metadata.
+        let mi = meta_index.ok_or_else(|| corrupt(format!("no {METADATA_NAME} metadata record")))?;
+        let mbuf = read_at(&mut file, mi.offset, mi.length)?;
+        let meta_map = match records(&mbuf).next() {
+            Some(Ok((op::METADATA, body))) => match parse_metadata_record(body) {
+                Ok((name, map)) if name == METADATA_NAME => map,
+                Ok((name, _)) => return Err(corrupt(format!("the metadata index points at record {name:?}, not {METADATA_NAME}"))),
+                Err(e) => return Err(corrupt(format!("metadata record: {e}"))),
+            },
+            _ => return Err(corrupt("the metadata index does not point at a metadata record".into())),
+        };
+        let meta = parse_meta(&meta_map).map_err(|e| corrupt(format!("{METADATA_NAME} metadata: {e}")))?;
+
+        // Chunk indexes and their message indexes.
+        chunks.sort_by_key(|c| c.chunk_start_offset);
+        let data_end = summary_start - DATA_END_RECORD_LEN;
+        let mut per_channel: [BTreeMap<u64, MsgLoc>; CHANNELS.len()] = std::array::from_fn(|_| BTreeMap::new());
+        let pos_of: BTreeMap<u16, usize> = channel_ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+        let mut prev_end = MAGIC.len() as u64;
+        for (n, ci) in chunks.iter().enumerate() {
+            let end = ci.chunk_start_offset.checked_add(ci.chunk_length);
+            if ci.chunk_start_offset < prev_end || end.is_none_or(|e| e > data_end) {
+                return Err(corrupt(format!("chunk index {n} points outside the data section or overlaps")));
+            }
+            if !matches!(ci.compression.as_str(), "zstd" | "") {
+                return Err(corrupt(format!("chunk {n} uses compression {:?}", ci.compression)));
+            }
+            prev_end = end.unwrap_or(u64::MAX);
+            if ci.message_index_offsets.is_empty() {
+                continue;
+            }
+            let first = ci.message_index_offsets.values().copied().min().unwrap_or(0);
+            if first < prev_end || first.checked_add(ci.message_index_length).is_none_or(|e| e > data_end) {
+                return Err(corrupt(format!("chunk {n}'s message indexes point outside the data section")));
+            }
+            let ibuf = read_at(&mut file, first, ci.message_index_length)?;
+            prev_end = first + ci.message_index_length;
+            let mut seen = 0usize;
+            let mut rec_offset = first;
+            for rec in records(&ibuf) {
+                let (opcode, body) = rec.map_err(|e| corrupt(format!("message index of chunk {n}: {e}")))?;
+                let this_offset = rec_offset;
+                rec_offset += 9 + body.len() as u64;
+                if opcode != op::MESSAGE_INDEX {
+                    continue;
+                }
+                let Ok(Record::MessageIndex(mx)) = mcap::parse_record(opcode, body) else {
+                    return Err(corrupt(format!("message index of chunk {n} does not parse")));
+                };
+                if ci.message_index_offsets.get(&mx.channel_id) != Some(&this_offset) {
+                    return Err(corrupt(format!("chunk {n}: message index of channel {} is not where the chunk index says", mx.channel_id)));
+                }
+                seen += 1;
+                let Some(&k) = pos_of.get(&mx.channel_id) else {
+                    return Err(corrupt(format!("chunk {n} indexes unknown channel {}", mx.channel_id)));
+                };
+                for e in mx.records {
+                    if e.log_time % FRAME_PERIOD_NS != 0 {
+                        return Err(corrupt(format!("a message on {} has log time {} ns, not a frame time", CHANNELS[k].0, e.log_time)));
+                    }
+                    let fid = e.log_time / FRAME_PERIOD_NS;
+                    if per_channel[k].insert(fid, MsgLoc { chunk: n, offset: e.offset }).is_some() {
+                        return Err(corrupt(format!("frame {fid} has two messages on {}", CHANNELS[k].0)));
+                    }
+                }
+            }
+            if seen != ci.message_index_offsets.len() {
+                return Err(corrupt(format!("chunk {n} lists {} message indexes, {seen} found", ci.message_index_offsets.len())));
+            }
+        }
+
+        // Statistics must agree with the indexes (a lost index entry would silently drop a frame).
+        let st = stats_rec.ok_or_else(|| corrupt("no statistics record".into()))?;
+        for (k, (topic, _)) in CHANNELS.iter().enumerate() {
+            let counted = st.channel_message_counts.get(&channel_ids[k]).copied().unwrap_or(0);
+            if counted != per_channel[k].len() as u64 {
+                return Err(corrupt(format!("statistics count {counted} messages on {topic}, the indexes {}", per_channel[k].len())));
+            }
+        }
+
+        // Frames: every accepted frame has all eight messages; rejects have one.
+        let mut frames = BTreeMap::new();
+        for (&fid, &info) in &per_channel[CH_FRAME] {
+            let get = |k: usize| {
+                per_channel[k]
+                    .get(&fid)
+                    .copied()
+                    .ok_or_else(|| corrupt(format!("frame {fid} has /vega/frame but nothing on {}", CHANNELS[k].0)))
+            };
+            for k in 0..CHANNELS.len() {
+                if k != CH_REJECT {
+                    get(k)?;
+                }
+            }
+            if per_channel[CH_REJECT].contains_key(&fid) {
+                return Err(corrupt(format!("frame {fid} is both accepted and rejected")));
+            }
+            frames.insert(fid, FrameLoc { image: get(CH_IMAGE)?, esdf: get(CH_ESDF)?, classes: get(CH_CLASSES)?, info, goals: get(CH_GOALS)? });
+        }
+        for (k, m) in per_channel.iter().enumerate() {
+            if k != CH_REJECT
+                && let Some(fid) = m.keys().find(|f| !frames.contains_key(f))
+            {
+                return Err(corrupt(format!("frame {fid} has a message on {} but no /vega/frame", CHANNELS[k].0)));
+            }
+        }
+        let rejects = std::mem::take(&mut per_channel[CH_REJECT]);
+        for fid in frames.keys().chain(rejects.keys()) {
+            if *fid < meta.frame_start || *fid >= meta.frame_end {
+                return Err(corrupt(format!("frame {fid} is outside the shard's range [{}, {})", meta.frame_start, meta.frame_end)));
+            }
+        }
+
+        Ok(ShardReader {
+            path,
+            file_len,
+            summary_start,
+            meta,
+            chunks,
+            channel_ids,
+            frames,
+            rejects,
+            cache: Mutex::new(Vec::with_capacity(CHUNK_CACHE)),
+            stats: Mutex::new(stats),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// File size in bytes.
+    pub fn bytes(&self) -> u64 {
+        self.file_len
+    }
+
+    pub fn meta(&self) -> &ShardMeta {
+        &self.meta
+    }
+
+    /// Accepted frame ids, ascending.
+    pub fn frame_ids(&self) -> Vec<u64> {
+        self.frames.keys().copied().collect()
+    }
+
+    /// Rejected frame ids, ascending.
+    pub fn reject_ids(&self) -> Vec<u64> {
+        self.rejects.keys().copied().collect()
+    }
+
+    pub fn n_frames(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn n_rejects(&self) -> usize {
+        self.rejects.len()
+    }
+
+    pub fn contains_frame(&self, frame_id: u64) -> bool {
+        self.frames.contains_key(&frame_id)
+    }
+
+    /// Number of chunks in the file.
+    pub fn n_chunks(&self) -> usize {
+        self.chunks.len()
+    }
+
+    pub fn stats(&self) -> ReadStats {
+        *self.stats.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// All rejects, ascending by frame id.
+    pub fn rejects(&self) -> Result<Vec<RejectRecord>> {
+        self.rejects.keys().filter_map(|&id| self.read_reject(id).transpose()).collect()
+    }
+
+    /// The accepted frame `frame_id`, or `None` when this shard has no such accepted frame.
+    pub fn read_frame(&self, frame_id: u64) -> Result<Option<FrameRecord>> {
+        let Some(loc) = self.frames.get(&frame_id).copied() else {
+            return Ok(None);
+        };
+        let info: vega::FrameInfo = self.decode(loc.info, CH_FRAME, frame_id)?;
+        let goals: vega::FrameGoals = self.decode(loc.goals, CH_GOALS, frame_id)?;
+        let image: fg::CompressedImage = self.decode(loc.image, CH_IMAGE, frame_id)?;
+        let esdf: fg::Grid = self.decode(loc.esdf, CH_ESDF, frame_id)?;
+        let classes: fg::Grid = self.decode(loc.classes, CH_CLASSES, frame_id)?;
+        if info.frame_id != frame_id {
+            return Err(self.corrupt(format!("the /vega/frame message at frame {frame_id}'s time says frame {}", info.frame_id)));
+        }
+        convert::frame_record(info, goals, image, &esdf, &classes)
+            .map(Some)
+            .map_err(|e| self.corrupt(format!("frame {frame_id}: {e}")))
+    }
+
+    /// The reject of `frame_id`, or `None` when this shard did not reject it.
+    pub fn read_reject(&self, frame_id: u64) -> Result<Option<RejectRecord>> {
+        let Some(loc) = self.rejects.get(&frame_id).copied() else {
+            return Ok(None);
+        };
+        let m: vega::FrameReject = self.decode(loc, CH_REJECT, frame_id)?;
+        if m.frame_id != frame_id {
+            return Err(self.corrupt(format!("the /vega/reject message at frame {frame_id}'s time says frame {}", m.frame_id)));
+        }
+        Ok(Some(convert::reject_record(m)))
+    }
+
+    /// BLAKE3 of the whole file (hex).
+    pub fn digest_hex(&self) -> Result<String> {
+        Ok(digest_file(&self.path)?.0)
+    }
+
+    /// Checks the file's BLAKE3 digest against `expected_hex` (case-insensitive).
+    pub fn verify_digest(&self, expected_hex: &str) -> Result<()> {
+        let actual = self.digest_hex()?;
+        if !actual.eq_ignore_ascii_case(expected_hex.trim()) {
+            return Err(ShardError::DigestMismatch { path: self.path.clone(), expected: expected_hex.to_string(), actual });
+        }
+        Ok(())
+    }
+
+    /// Full integrity check: the data-section CRC (every byte before the summary), every chunk's CRC, and
+    /// that every frame and reject decodes. Reads the whole file.
+    pub fn verify(&self) -> Result<()> {
+        let data_end = self.summary_start - DATA_END_RECORD_LEN;
+        let mut h = crc32fast::Hasher::new();
+        {
+            let mut f = File::open(&self.path).map_err(io_err(&self.path))?;
+            if f.metadata().map_err(io_err(&self.path))?.len() != self.file_len {
+                return Err(self.corrupt("the file changed size since it was opened".into()));
+            }
+            let mut left = data_end;
+            let mut buf = vec![0u8; 1 << 20];
+            while left > 0 {
+                let n = left.min(buf.len() as u64) as usize;
+                f.read_exact(&mut buf[..n]).map_err(io_err(&self.path))?;
+                h.update(&buf[..n]);
+                left -= n as u64;
+            }
+            let mut rec = [0u8; DATA_END_RECORD_LEN as usize];
+            f.read_exact(&mut rec).map_err(io_err(&self.path))?;
+            if rec[0] != op::DATA_END || le_u64(&rec, 1) != 4 {
+                return Err(self.corrupt("no DataEnd record before the summary".into()));
+            }
+            let (stored, computed) = (le_u32(&rec, 9), h.finalize());
+            if stored != computed {
+                return Err(self.corrupt(format!("data section CRC mismatch (stored {stored:#010x}, computed {computed:#010x})")));
+            }
+        }
+        // Header record right after the magic.
+        let hdr = self.read_at(8, 9)?;
+        if hdr[0] != op::HEADER {
+            return Err(self.corrupt("no header record after the magic".into()));
+        }
+        for n in 0..self.chunks.len() {
+            self.chunk(n)?;
+        }
+        for &id in self.frames.keys() {
+            self.read_frame(id)?;
+        }
+        for &id in self.rejects.keys() {
+            self.read_reject(id)?;
+        }
+        Ok(())
+    }
+
+    fn corrupt(&self, why: String) -> ShardError {
+        ShardError::Corrupt { path: self.path.clone(), why }
+    }
+
+    fn read_at(&self, offset: u64, len: u64) -> Result<Vec<u8>> {
+        let mut f = File::open(&self.path).map_err(io_err(&self.path))?;
+        let mut st = ReadStats::default();
+        let out = read_exact_at(&self.path, &mut f, self.file_len, offset, len, &mut st);
+        self.stats.lock().unwrap_or_else(|p| p.into_inner()).bytes_read += st.bytes_read;
+        out
+    }
+
+    /// Drops the cached decompressed chunks (up to two, 4 MiB each).
+    pub fn clear_cache(&self) {
+        self.cache.lock().unwrap_or_else(|p| p.into_inner()).clear();
+    }
+
+    /// The decompressed, CRC-checked content of chunk `n` (cached).
+    fn chunk(&self, n: usize) -> Result<Arc<Vec<u8>>> {
+        {
+            let cache = self.cache.lock().unwrap_or_else(|p| p.into_inner());
+            if let Some((_, c)) = cache.iter().find(|(k, _)| *k == n) {
+                self.stats.lock().unwrap_or_else(|p| p.into_inner()).chunk_cache_hits += 1;
+                return Ok(c.clone());
+            }
+        }
+        let ci = &self.chunks[n];
+        let rec = self.read_at(ci.chunk_start_offset, ci.chunk_length)?;
+        let bad = |why: String| self.corrupt(format!("chunk {n} at byte {}: {why}", ci.chunk_start_offset));
+        if rec.len() < 9 || rec[0] != op::CHUNK || le_u64(&rec, 1) != ci.chunk_length - 9 {
+            return Err(bad("the chunk index does not point at a chunk record".into()));
+        }
+        let (header, data) = parse_chunk_record(&rec[9..]).map_err(bad)?;
+        if header.uncompressed_size != ci.uncompressed_size
+            || header.compression != ci.compression
+            || header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED
+        {
+            return Err(bad(format!(
+                "chunk header ({} bytes, {:?}) disagrees with its index ({} bytes, {:?}) or is too large",
+                header.uncompressed_size, header.compression, ci.uncompressed_size, ci.compression
+            )));
+        }
+        let size = header.uncompressed_size as usize;
+        let out = match header.compression {
+            "zstd" => zstd::bulk::decompress(data, size).map_err(|e| bad(format!("zstd: {e}")))?,
+            "" => data.to_vec(),
+            other => return Err(bad(format!("unsupported compression {other:?}"))),
+        };
+        if out.len() != size {
+            return Err(bad(format!("decompressed to {} bytes, expected {size}", out.len())));
+        }
+        let crc = crc32fast::hash(&out);
+        if crc != header.uncompressed_crc {
+            return Err(bad(format!("CRC mismatch (stored {:#010x}, computed {crc:#010x})", header.uncompressed_crc)));
+        }
+        let out = Arc::new(out);
+        self.stats.lock().unwrap_or_else(|p| p.into_inner()).chunks_decompressed += 1;
+        let mut cache = self.cache.lock().unwrap_or_else(|p| p.into_inner());
+        if cache.len() >= CHUNK_CACHE {
+            cache.remove(0);
+        }
+        cache.push((n, out.clone()));
+        Ok(out)
+    }
+
+    /// Decodes the message at `loc`, checking it is on channel `k` at frame `frame_id`'s time.
+    fn decode<M: Message + Default>(&self, loc: MsgLoc, k: usize, frame_id: u64) -> Result<M> {
+        let chunk = self.chunk(loc.chunk)?;
+        let bad = |why: String| self.corrupt(format!("frame {frame_id}, {}: {why}", CHANNELS[k].0));
+        let at = usize::try_from(loc.offset).unwrap_or(usize::MAX);
+        if at > chunk.len() || chunk.len() - at < 9 + 22 {
+            return Err(bad(format!("message offset {} is outside its chunk", loc.offset)));
+        }
+        let (opcode, len) = (chunk[at], le_u64(&chunk, at + 1));
+        if opcode != op::MESSAGE || len < 22 || len > (chunk.len() - at - 9) as u64 {
+            return Err(bad(format!("no message record at offset {}", loc.offset)));
+        }
+        let body = &chunk[at + 9..at + 9 + len as usize];
+        let (channel, log_time) = (le_u16(body, 0), le_u64(body, 6));
+        if channel != self.channel_ids[k] || log_time != convert::log_time(frame_id) {
+            return Err(bad(format!("the indexed message is on channel {channel} at {log_time} ns")));
+        }
+        M::decode(&body[22..]).map_err(|e| bad(format!("protobuf: {e}")))
+    }
+}
+
+fn read_exact_at(path: &Path, file: &mut File, file_len: u64, offset: u64, len: u64, stats: &mut ReadStats) -> Result<Vec<u8>> {
+    if offset.checked_add(len).is_none_or(|e| e > file_len) {
+        return Err(ShardError::Corrupt {
+            path: path.to_path_buf(),
+            why: format!("a record at byte {offset} of {len} bytes runs past the end of the file ({file_len} bytes)"),
+        });
+    }
+    file.seek(SeekFrom::Start(offset)).map_err(io_err(path))?;
+    let mut buf = vec![0u8; len as usize];
+    file.read_exact(&mut buf).map_err(io_err(path))?;
+    stats.bytes_read += len;
+    Ok(buf)
+}
+
+/// The parts of a chunk record the reader needs.
+struct ChunkHead<'a> {
+    uncompressed_size: u64,
+    uncompressed_crc: u32,
+    compression: &'a str,
+}
+
+/// A little-endian cursor over a record body that never reads past it.
+struct Cur<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Cur<'a> {
+    fn take(&mut self, n: usize) -> std::result::Result<&'a [u8], String> {
+        if self.b.len() - self.at < n {
+            return Err(format!("record cut short: needs {n} bytes at {}, has {}", self.at, self.b.len() - self.at));
+        }
+        let s = &self.b[self.at..self.at + n];
+        self.at += n;
+        Ok(s)
+    }
+    fn u32(&mut self) -> std::result::Result<u32, String> {
+        self.take(4).map(|b| le_u32(b, 0))
+    }
+    fn u64(&mut self) -> std::result::Result<u64, String> {
+        self.take(8).map(|b| le_u64(b, 0))
+    }
+    fn str(&mut self) -> std::result::Result<&'a str, String> {
+        let n = self.u32()? as usize;
+        std::str::from_utf8(self.take(n)?).map_err(|e| format!("string is not UTF-8: {e}"))
+    }
+}
+
+/// Parses a chunk record body (without opcode and length): the header and the compressed records.
+fn parse_chunk_record(body: &[u8]) -> std::result::Result<(ChunkHead<'_>, &[u8]), String> {
+    let mut c = Cur { b: body, at: 0 };
+    let _start = c.u64()?;
+    let _end = c.u64()?;
+    let uncompressed_size = c.u64()?;
+    let uncompressed_crc = c.u32()?;
+    let compression = c.str()?;
+    let compressed_size = c.u64()?;
+    let data = c.take(usize::try_from(compressed_size).unwrap_or(usize::MAX)).map_err(|_| {
+        format!("the chunk claims {compressed_size} compressed bytes, the record holds {}", body.len() - c.at)
+    })?;
+    Ok((ChunkHead { uncompressed_size, uncompressed_crc, compression }, data))
+}
+
+/// Parses a metadata record body: its name and string map.
+fn parse_metadata_record(body: &[u8]) -> std::result::Result<(String, BTreeMap<String, String>), String> {
+    let mut c = Cur { b: body, at: 0 };
+    let name = c.str()?.to_string();
+    let len = c.u32()? as usize;
+    let mut m = Cur { b: c.take(len)?, at: 0 };
+    let mut map = BTreeMap::new();
+    while m.at < m.b.len() {
+        let k = m.str()?.to_string();
+        let v = m.str()?.to_string();
+        if map.insert(k.clone(), v).is_some() {
+            return Err(format!("key {k:?} appears twice"));
+        }
+    }
+    Ok((name, map))
+}
+
+fn parse_meta(m: &BTreeMap<String, String>) -> std::result::Result<ShardMeta, String> {
+    let get = |k: &str| m.get(k).ok_or_else(|| format!("missing key {k}"));
+    let num = |k: &str| -> std::result::Result<u64, String> {
+        get(k)?.parse::<u64>().map_err(|e| format!("{k}: {e}"))
+    };
+    if get("format")? != FORMAT_NAME {
+        return Err(format!("format is {:?}, expected {FORMAT_NAME:?}", get("format")?));
+    }
+    let version = num("format_version")?;
+    if version != FORMAT_VERSION as u64 {
+        return Err(format!("format version {version}, this reader reads {FORMAT_VERSION}"));
+    }
+    let models: Vec<String> = serde_json::from_str(get("models")?).map_err(|e| format!("models: {e}"))?;
+    let shard_index = u32::try_from(num("shard_index")?).map_err(|e| format!("shard_index: {e}"))?;
+    Ok(ShardMeta {
+        shard_index,
+        frame_start: num("frame_start")?,
+        frame_end: num("frame_end")?,
+        job_spec_toml: get("job_spec_toml")?.clone(),
+        seed: num("seed")?,
+        source: get("source")?.clone(),
+        software_version: get("software_version")?.clone(),
+        models,
+    })
+}
