@@ -1,11 +1,24 @@
 #!/usr/bin/env bash
 # The test command of the README: every Rust test of the workspace (one profile: release), then the Python
-# tests. Python packages come from requirements-test.txt (installed here if missing).
+# package's tests. Python packages come from scripts/requirements-*.txt and are installed here if missing;
+# torch (a large download) installs in the background while Rust builds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m pip install --quiet --disable-pip-version-check -r scripts/requirements-test.txt
+pip() { python3 -m pip --disable-pip-version-check "$@"; }
+
+pip install --quiet -r scripts/requirements-test.txt
+torch_log=$(mktemp)
+pip install --quiet -r scripts/requirements-torch.txt >"$torch_log" 2>&1 &
+torch_pid=$!
+
 cargo build --release --workspace --bins
 cargo test --release --workspace
-if [ -d python/tests ]; then
-  python3 -m pytest -q python/tests
+
+if ! wait "$torch_pid"; then
+  cat "$torch_log"
+  echo "installing torch failed" >&2
+  exit 1
 fi
+# The Python package, built by maturin from the same workspace (incremental after the build above).
+pip install --quiet ./python
+VEGA_BIN="$PWD/target/release/vega" python3 -m pytest -q python/tests

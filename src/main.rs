@@ -42,8 +42,22 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Draw one frame as the paper's Fig. 3 (RGB + boxes, BEV, ESDF + trajectories) into a PNG.
     Render(cmd::render::RenderArgs),
-    /// Benchmarks: `geometry`, `mppi`.
+    /// Benchmarks: `geometry`, `mppi`, `handoff`, `cluster`.
     Bench(cmd::bench::BenchArgs),
+    /// The embedded default: a coordinator and N workers on loopback, one job, shards pulled into DIR.
+    Up(cmd::cluster::UpArgs),
+    /// Submit a job spec (TOML) to a coordinator; prints the job id.
+    Submit(cmd::cluster::SubmitArgs),
+    /// Per-job and per-shard progress of a coordinator's jobs.
+    Status(cmd::cluster::StatusArgs),
+    /// Fetch a job's finished shards (verifying digests, skipping what is there, resuming).
+    Pull(cmd::cluster::PullArgs),
+    /// Cancel a job.
+    Cancel(cmd::cluster::CancelArgs),
+    /// Run a coordinator (durable job state, leases, shard store), optionally as the Zenoh router.
+    Coordinator(cmd::cluster::CoordinatorArgs),
+    /// Run a worker: lease shards from a coordinator, compute them, upload them.
+    Worker(cmd::cluster::WorkerArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -56,6 +70,13 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Up(a) => cmd::cluster::run_up(a),
+        Command::Submit(a) => cmd::cluster::run_submit(a),
+        Command::Status(a) => cmd::cluster::run_status(a),
+        Command::Pull(a) => cmd::cluster::run_pull(a),
+        Command::Cancel(a) => cmd::cluster::run_cancel(a),
+        Command::Coordinator(a) => cmd::cluster::run_coordinator(a),
+        Command::Worker(a) => cmd::cluster::run_worker(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -95,6 +95,7 @@ pub struct RenderGoal<'a> {
 }
 
 impl<'a> RenderGoal<'a> {
+    #[allow(dead_code)] // for callers holding kernel goals (the CLI renders shard records)
     pub fn from_goal(goal: &'a Goal, path: &'a [[f32; 2]], reached: bool, collision: bool) -> Self {
         Self {
             index: goal.index,

@@ -21,7 +21,7 @@ const JOB_TIMEOUT: Duration = Duration::from_secs(180);
 fn spec_text(frames: u64, per_shard: u32, seed: u64) -> String {
     format!(
         "source = \"synthetic\"\nframe_start = 0\nframe_end = {frames}\nframes_per_shard = {per_shard}\nseed = {seed}\n\
-         [goals]\ntotal_goals = 4\nmax_object_goals = 2\n[mppi]\nsamples = 256\niterations = 2\n"
+         [goals.object]\nmax_goals = 2\n[goals.free_space]\ntotal_goals = 4\n[mppi]\nnum_samples = 256\niterations = 2\n"
     )
 }
 
@@ -411,7 +411,7 @@ fn cluster_bad_specs_are_rejected_naming_the_field() {
     for (text, field) in [
         ("frame_endd = 3\n", "frame_endd"),
         ("frame_start = 10\nframe_end = 5\n", "frame_end"),
-        ("[mppi]\nsamples = 0\n", "mppi.samples"),
+        ("[mppi]\nnum_samples = 0\n", "mppi.num_samples"),
         ("source = \"rgbd:/no/such/dir/manifest.toml\"\n", "source"),
     ] {
         let spec = c.dir.join("bad.toml");

@@ -16,6 +16,7 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
     rules.push(("vega-worker", vec!["vega-coordinator"]));
     rules.push(("vega-coordinator", vec!["vega-geometry", "vega-goals", "vega-mppi", "vega-shm", "vega-shard"]));
     rules.push(("vega-py", vec!["vega-worker", "vega-coordinator"]));
+    rules.push(("vega-shm", vec!["vega-goals", "vega-mppi", "vega-shard", "zenoh", "mcap", "tokio"]));
     rules
 }
 
@@ -65,7 +66,7 @@ fn no_forbidden_dependency_edges() {
             }
         }
         for f in forbidden {
-            if let Some(path) = seen.get(*f) {
+            if let Some(path) = seen.get(f) {
                 violations.push(format!("{krate} must not depend on {f}: {}", path.join(" -> ")));
             }
         }

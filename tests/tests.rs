@@ -5,3 +5,6 @@ mod deps;
 
 /// The single-host pipeline end to end through the binary.
 mod cli;
+
+/// The cluster: coordinator and workers as real processes over Zenoh on loopback, with SIGKILL / SIGSTOP.
+mod cluster;

@@ -55,6 +55,19 @@ fn decode_image(
     }
 }
 
+/// Interleaved RGB (H×W×3) → planar (3×H×W).
+fn to_planar(px: &[u8], n_pixels: usize) -> Vec<u8> {
+    let mut out = vec![0u8; 3 * n_pixels];
+    let (r, rest) = out.split_at_mut(n_pixels);
+    let (g, b) = rest.split_at_mut(n_pixels);
+    for (i, p) in px.chunks_exact(3).enumerate() {
+        r[i] = p[0];
+        g[i] = p[1];
+        b[i] = p[2];
+    }
+    out
+}
+
 impl PyBench {
     /// The shard holding `frame_id` (for error messages), or the bench path.
     fn context(&self, frame_id: u64) -> &Path {
@@ -94,8 +107,9 @@ impl PyBench {
     /// The accepted frame `frame_id` as a dict, or `None` when the bench has no such frame.
     /// `image`: `"rgb"` (decoded, H×W×3 uint8), `"jpeg"` (the stored bytes) or `"none"`;
     /// `image_size = (height, width)` resizes the decoded image (bilinear, antialiased);
-    /// `grids = False` skips the ESDF and class arrays.
-    #[pyo3(signature = (frame_id, image = "rgb", image_size = None, grids = true))]
+    /// `grids = False` skips the ESDF and class arrays; `chw = True` gives the decoded image planar,
+    /// (3, H, W), the layout of a torch image tensor.
+    #[pyo3(signature = (frame_id, image = "rgb", image_size = None, grids = true, chw = false))]
     fn read_frame<'py>(
         &self,
         py: Python<'py>,
@@ -103,6 +117,7 @@ impl PyBench {
         image: &str,
         image_size: Option<(u32, u32)>,
         grids: bool,
+        chw: bool,
     ) -> PyResult<Option<Bound<'py, PyDict>>> {
         let mode = ImageMode::parse(image)?;
         if let Some((h, w)) = image_size
@@ -117,7 +132,8 @@ impl PyBench {
                 ImageMode::Rgb => Some(decode_image(&record, image_size)?),
                 _ => None,
             };
-            Ok(Some(DecodedFrame { record, rgb }))
+            let rgb = if chw { rgb.map(|(px, h, w)| (to_planar(&px, h * w), h, w)) } else { rgb };
+            Ok(Some(DecodedFrame { record, rgb, chw }))
         });
         match decoded.map_err(|e| shard_err(py, e, Some(self.context(frame_id))))? {
             Some(f) => Ok(Some(frame_dict(py, f, mode, grids)?)),
@@ -313,4 +329,23 @@ pub fn evaluate_jsonl(py: Python<'_>, bench: &PyBench, path: PathBuf) -> PyResul
 pub fn read_predictions_jsonl(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyList>> {
     let preds = py.detach(|| vega_shard::read_predictions_jsonl(&path)).map_err(|e| shard_err(py, e, Some(&path)))?;
     predictions_list(py, preds)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planar_layout_puts_each_channel_in_its_own_plane() {
+        // Two pixels: (1, 2, 3) and (4, 5, 6).
+        assert_eq!(to_planar(&[1, 2, 3, 4, 5, 6], 2), vec![1, 4, 2, 5, 3, 6]);
+        assert!(to_planar(&[], 0).is_empty());
+    }
+
+    #[test]
+    fn modality_ids_follow_the_paper_order() {
+        let ids: Vec<u8> = ModalityRecord::ALL.iter().map(|&m| modality_id(m)).collect();
+        assert_eq!(ids, [0, 1, 2]);
+        assert_eq!(ModalityRecord::ALL.map(|m| m.as_str()), ["text", "box", "wp"]);
+    }
 }

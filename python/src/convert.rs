@@ -34,8 +34,9 @@ impl ImageMode {
 /// A frame after the GIL-free work: the record and, when asked for, its decoded (resized) pixels.
 pub struct DecodedFrame {
     pub record: FrameRecord,
-    /// `(pixels, height, width)`, H×W×3 row-major.
+    /// `(pixels, height, width)`, H×W×3 row-major (or 3×H×W when `chw`).
     pub rgb: Option<(Vec<u8>, usize, usize)>,
+    pub chw: bool,
 }
 
 /// A flat `Vec` as an `(n, k)` array (the `Vec` becomes the array's buffer).
@@ -45,7 +46,8 @@ fn array2<'py, T: numpy::Element>(py: Python<'py>, data: Vec<T>, n: usize, k: us
 }
 
 /// The f64 closest to the shortest decimal form of `v` (0.05f32 → 0.05, not 0.05000000074505806): for
-/// periods, which people multiply by step counts. Coordinates are widened exactly instead.
+/// periods and grid parameters, which people multiply by counts; it rounds back to the same f32.
+/// Coordinates (waypoints, boxes, paths) are widened exactly instead.
 fn shortest_f64(v: f32) -> f64 {
     v.to_string().parse().unwrap_or(v as f64)
 }
@@ -94,7 +96,7 @@ fn bbox_tuple(b: [f32; 4]) -> (f64, f64, f64, f64) {
 /// The frame as a dict (keys documented in `vega_bench.Frame`). `grids == false` leaves out the ESDF and
 /// class arrays (`None`).
 pub fn frame_dict<'py>(py: Python<'py>, frame: DecodedFrame, image: ImageMode, grids: bool) -> PyResult<Bound<'py, PyDict>> {
-    let DecodedFrame { record: r, rgb } = frame;
+    let DecodedFrame { record: r, rgb, chw } = frame;
     let d = PyDict::new(py);
     d.set_item("frame_id", r.frame_id)?;
     d.set_item("timestamp_ns", r.timestamp_ns)?;
@@ -103,7 +105,8 @@ pub fn frame_dict<'py>(py: Python<'py>, frame: DecodedFrame, image: ImageMode, g
     d.set_item("intrinsics", (r.intrinsics[0], r.intrinsics[1], r.intrinsics[2], r.intrinsics[3]))?;
     match (image, rgb) {
         (ImageMode::Rgb, Some((px, h, w))) => {
-            let a = Array3::from_shape_vec((h, w, 3), px).map_err(|e| value_err(format!("image shape: {e}")))?;
+            let shape = if chw { (3, h, w) } else { (h, w, 3) };
+            let a = Array3::from_shape_vec(shape, px).map_err(|e| value_err(format!("image shape: {e}")))?;
             d.set_item("rgb", a.into_pyarray(py))?;
         }
         _ => d.set_item("rgb", py.None())?,
@@ -121,8 +124,8 @@ pub fn frame_dict<'py>(py: Python<'py>, frame: DecodedFrame, image: ImageMode, g
         d.set_item("esdf", py.None())?;
         d.set_item("classes", py.None())?;
     }
-    d.set_item("origin", (spec.origin_x as f64, spec.origin_y as f64))?;
-    d.set_item("resolution", spec.resolution as f64)?;
+    d.set_item("origin", (shortest_f64(spec.origin_x), shortest_f64(spec.origin_y)))?;
+    d.set_item("resolution", shortest_f64(spec.resolution))?;
     d.set_item("shape", (spec.nx, spec.ny))?;
 
     let p = r.plane;
@@ -178,4 +181,19 @@ pub fn frame_dict<'py>(py: Python<'py>, frame: DecodedFrame, image: ImageMode, g
     }
     d.set_item("dropped", dropped)?;
     Ok(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shortest_f64_is_the_decimal_and_rounds_back_to_the_same_f32() {
+        assert_eq!(shortest_f64(0.05), 0.05);
+        assert_eq!(shortest_f64(0.01), 0.01);
+        assert_eq!(shortest_f64(-5.0), -5.0);
+        for v in [0.05f32, 0.1, 1.0 / 3.0, 1e-7, 123456.79, f32::MAX, f32::MIN_POSITIVE] {
+            assert_eq!(shortest_f64(v) as f32, v);
+        }
+    }
 }

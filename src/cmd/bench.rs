@@ -39,11 +39,32 @@ enum Which {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// Coordinator lease/progress throughput, coordinator RSS for a 250k-frame job, `vega up` vs `generate`.
+    Cluster(super::cluster::BenchClusterArgs),
+    /// Per-frame handoff of a 640×480 perception frame through iceoryx2 shared memory vs an in-process copy.
+    Handoff {
+        #[arg(long)]
+        json: bool,
+        /// Measured frames per mode.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+    },
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.which {
         Which::Geometry { json, repeats } => bench_geometry(json, repeats),
+        Which::Cluster(a) => super::cluster::run_bench_cluster(a),
+        Which::Handoff { json, frames } => {
+            let params = vega_shm::HandoffBenchParams { frames, ..Default::default() };
+            let report = vega_shm::bench_handoff(&params)?;
+            if json {
+                outln!("{}", report.to_json());
+            } else {
+                outln!("{report:#?}");
+            }
+            Ok(())
+        }
         Which::Mppi { json, repeats, esdf, goals, threads } => {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).build()?;
             pool.install(|| bench_mppi(json, repeats, esdf, goals))
@@ -103,8 +124,9 @@ fn bench_mppi(json: bool, repeats: usize, esdf: Option<PathBuf>, goals: Option<P
             times.push(t.elapsed().as_secs_f64());
         }
         all.extend_from_slice(&times);
+        let round = |v: f32| (v as f64 * 1e4).round() / 1e4;
         per_goal.push(serde_json::json!({
-            "goal": goal,
+            "goal": [round(goal[0]), round(goal[1])],
             "cost": plan.cost,
             "reached": plan.reached,
             "collision_free": plan.collision_free,

@@ -261,7 +261,10 @@ pub struct SubmitArgs {
 /// Reads and validates a spec here, so a bad one fails before any network (the coordinator checks again).
 fn read_spec(path: &Path) -> anyhow::Result<JobSpec> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    JobSpec::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+    let spec = JobSpec::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?;
+    // The kernels' own range checks too (the coordinator cannot run them: it knows no kernels).
+    vega_worker::convert::KernelParams::from_spec(&spec).with_context(|| format!("in {}", path.display()))?;
+    Ok(spec)
 }
 
 pub fn run_submit(args: SubmitArgs) -> anyhow::Result<()> {
@@ -509,7 +512,7 @@ struct Children(Vec<Child>);
 
 impl Children {
     fn alive(&mut self) -> usize {
-        self.0.iter_mut().filter(|c| matches!(c.try_wait(), Ok(None))).count()
+        self.0.iter_mut().map(|c| c.try_wait()).filter(|w| matches!(w, Ok(None))).count()
     }
 
     /// SIGTERM, then SIGKILL after `grace`.
@@ -811,10 +814,16 @@ async fn bench_throughput(args: &BenchClusterArgs) -> anyhow::Result<serde_json:
         clients.push(Arc::new(Client::connect_ready(&NetConfig::client(&ep), "bench", Duration::from_secs(20)).await?));
     }
     let spec = format!(
-        "source = \"synthetic\"\nframe_start = 0\nframe_end = 10000000\nframes_per_shard = 1\noutput = \"{}\"\n",
+        "source = \"synthetic\"\nframe_start = 0\nframe_end = 200000\nframes_per_shard = 1\noutput = \"{}\"\n",
         shared.display()
     );
-    let sub = clients[0].submit(&spec).await?;
+    let sub = {
+        let mut c0 = Client::connect_ready(&NetConfig::client(&ep), "bench", Duration::from_secs(20)).await?;
+        c0.timeout = Duration::from_secs(120);
+        let s = c0.submit(&spec).await?;
+        c0.close().await;
+        s
+    };
     let deadline = Instant::now() + Duration::from_secs_f64(args.seconds.max(0.5));
     let counts = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let leases = Arc::new(std::sync::atomic::AtomicU64::new(0));

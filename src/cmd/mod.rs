@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod cluster;
 pub mod eval;
 pub mod frame;
 pub mod generate;
@@ -12,6 +13,7 @@ use std::path::PathBuf;
 
 /// The `shared/` folder beside the repository (tests and benchmarks that compare with the reference).
 /// `None` (with a message) when it is absent; a panic when it is absent under `CI=true`.
+#[cfg(test)]
 pub fn shared_dir() -> Option<PathBuf> {
     if let Ok(dir) = std::env::var("VEGA_SHARED") {
         return Some(PathBuf::from(dir));

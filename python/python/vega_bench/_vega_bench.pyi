@@ -34,6 +34,7 @@ class _Bench:
         image: str = "rgb",
         image_size: Optional[Tuple[int, int]] = None,
         grids: bool = True,
+        chw: bool = False,
     ) -> Optional[Dict[str, Any]]: ...
     def items(
         self, modalities: List[str]

@@ -187,11 +187,14 @@ def frame(f: Frame, *, trajectories: Optional[Sequence[Trajectory]] = None, figs
     the ESDF with goals and trajectories (``trajectories`` replaces the reference ones). The frame must have
     been read with its image and grids (the defaults)."""
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=figsize, dpi=dpi, gridspec_kw={"width_ratios": [1.33, 1.0, 1.15]})
+    kw = dict(figsize=figsize, dpi=dpi, gridspec_kw={"width_ratios": [1.33, 1.0, 1.15]})
+    try:
+        fig, axes = plt.subplots(1, 3, layout="constrained", **kw)
+    except TypeError:  # matplotlib < 3.5
+        fig, axes = plt.subplots(1, 3, **kw)
     rgb(f, axes[0])
     bev(f, axes[1])
     esdf(f, axes[2], trajectories=trajectories)
     fig.suptitle(f"VEGA-Bench frame {f.frame_id}: {len(f.goals)} goals "
                  f"(camera {f.camera_height:.2f} m, pitch {np.degrees(f.pitch):.1f}°)")
-    fig.tight_layout()
     return fig

@@ -46,7 +46,8 @@ class VegaDataset(torch.utils.data.Dataset):
         cache_frames: How many decoded frames each process keeps (items of one frame share them).
 
     Each item is a dict:
-        - ``image``: (3, H, W) image tensor (``image_dtype``).
+        - ``image``: (3, H, W) image tensor (``image_dtype``). uint8 images of one frame's items share
+          memory with the dataset's frame cache: clone before modifying one in place.
         - ``modality``: int64 modality id (0 text, 1 box, 2 wp); ``modality_name``: the name.
         - ``text``: the goal's label for text items, else ``""``.
         - ``box``: (4,) float32 ``(x1, y1, x2, y2)`` in pixels of ``image`` for box items, else zeros.
@@ -135,17 +136,26 @@ class VegaDataset(torch.utils.data.Dataset):
             self._cache = OrderedDict()
         return self._bench
 
-    def _frame(self, frame_id: int) -> Frame:
+    def _frame(self, frame_id: int) -> Tuple[Frame, torch.Tensor]:
+        """The frame and its (3, H, W) uint8 image (resized), decoded once per process and cached."""
         bench = self._open()
-        f = self._cache.get(frame_id)
-        if f is not None:
+        hit = self._cache.get(frame_id)
+        if hit is not None:
             self._cache.move_to_end(frame_id)
-            return f
-        f = bench.frame(frame_id, image="rgb", image_size=self.image_size, grids=self.include_esdf)
-        self._cache[frame_id] = f
+            return hit
+        # Planar (3, H, W) straight from Rust: a torch permute + copy of an interleaved uint8 image is slow.
+        d = bench._native.read_frame(frame_id, "rgb", None, self.include_esdf, True)
+        if d is None:
+            raise KeyError(f"{self.path} has no accepted frame {frame_id}")
+        image = torch.from_numpy(d["rgb"])
+        d["rgb"] = None
+        if self.image_size is not None and tuple(image.shape[1:]) != self.image_size:
+            image = _resize(image, self.image_size)
+        hit = (Frame._from_dict(d), image)
+        self._cache[frame_id] = hit
         while len(self._cache) > self.cache_frames:
             self._cache.popitem(last=False)
-        return f
+        return hit
 
     def __getitem__(self, index: int) -> Any:
         n = len(self)
@@ -154,21 +164,22 @@ class VegaDataset(torch.utils.data.Dataset):
         if not 0 <= index < n:
             raise IndexError(f"item {index} out of range for a dataset of {n} items")
         frame_id, goal_index, modality = self.item_key(index)
-        f = self._frame(frame_id)
+        f, planar = self._frame(frame_id)
         goal = f.goal(goal_index)
         traj = goal.trajectory
-        assert f.rgb is not None and traj is not None
+        assert traj is not None
 
-        image = torch.from_numpy(f.rgb).permute(2, 0, 1)
+        # uint8 items of one frame share the cached image tensor (no per-item copy; `collate` stacks them
+        # into a new batch tensor). Clone it before modifying an item's image in place.
         if self.image_dtype == torch.uint8:
-            image = image.contiguous()
+            image = planar
         else:
-            image = image.to(self.image_dtype).div_(255.0)
+            image = planar.to(self.image_dtype).div_(255.0)
 
         box = torch.zeros(4, dtype=torch.float32)
         if modality == "box" and goal.box is not None:
-            sy = f.rgb.shape[0] / f.height
-            sx = f.rgb.shape[1] / f.width
+            sy = planar.shape[1] / f.height
+            sx = planar.shape[2] / f.width
             x1, y1, x2, y2 = goal.box
             box = torch.tensor([x1 * sx, y1 * sy, x2 * sx, y2 * sy], dtype=torch.float32)
         waypoint = torch.zeros(2, dtype=torch.float32)
@@ -195,6 +206,17 @@ class VegaDataset(torch.utils.data.Dataset):
     def __repr__(self) -> str:
         return (f"VegaDataset({self.path!r}, {len(self)} items, modalities={self.modalities}, "
                 f"image_size={self.image_size}, traj_stride={self.traj_stride})")
+
+
+def _resize(image: torch.Tensor, size: Tuple[int, int]) -> torch.Tensor:
+    """Bilinear, antialiased resize of a (3, H, W) uint8 image (torch's vectorised uint8 path)."""
+    x = image.unsqueeze(0)
+    try:
+        y = torch.nn.functional.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+    except RuntimeError:  # older torch: no uint8 kernel
+        y = torch.nn.functional.interpolate(x.float(), size=size, mode="bilinear", antialias=True,
+                                            align_corners=False).round_().clamp_(0, 255).to(torch.uint8)
+    return y[0].contiguous()
 
 
 def collate(batch: List[Dict[str, Any]]) -> Dict[str, Any]:

@@ -89,10 +89,14 @@ fn main() {
     .iter()
     .zip(t.iter_mut())
     {
+        // schedstat is tick-accounted on some kernels (4 ms steps): the mean over many runs is
+        // unbiased where single runs are quantised
+        let mean_c = c.iter().sum::<f64>() / c.len().max(1) as f64;
         println!(
-            "{name:>26}: median wall {:>8.0} µs, on-CPU {:>8.0} µs ({} runs)",
+            "{name:>26}: median wall {:>8.0} µs, on-CPU median {:>8.0} µs, mean {:>8.0} µs ({} runs)",
             median(w),
             median(c),
+            mean_c,
             w.len()
         );
     }

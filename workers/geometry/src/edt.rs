@@ -103,6 +103,16 @@ fn lower_envelope<T: Sample>(f: &[T], out: &mut [u32], stack: &mut Vec<Site>) {
     let mut k = 0usize;
     for (q, s) in f.iter().enumerate().skip(first + 1) {
         let Some(fq) = s.value() else { continue };
+        // A site at least as high as both (finite) neighbours is beaten by the left one at every
+        // q < its own position and by the right one at every q > it (for q ≤ p − 1,
+        // (q − p)² + f_p − (q − p + 1)² − f_{p−1} = 2(p − q) − 1 + f_p − f_{p−1} > 0), so it only
+        // matters at q = p, which the evaluation covers with min(·, f[q]).
+        if let (Some(a), Some(b)) = (f[q - 1].value(), f.get(q + 1).and_then(|s| s.value()))
+            && fq >= a
+            && fq >= b
+        {
+            continue;
+        }
         let qi = q as i64;
         let hq = fq + qi * qi;
         // pop the top while the new parabola meets it at or before where the top starts:
@@ -129,7 +139,7 @@ fn lower_envelope<T: Sample>(f: &[T], out: &mut [u32], stack: &mut Vec<Site>) {
     let mut cur = st[0];
     let (mut zn, mut zd) = if k > 0 { boundary(cur, st[1]) } else { (1, 0) };
     let mut fp = cur.h - cur.v * cur.v;
-    for (q, o) in out.iter_mut().enumerate() {
+    for (q, (o, s)) in out.iter_mut().zip(f).enumerate() {
         let qi = q as i64;
         while zn < qi * zd {
             j += 1;
@@ -142,7 +152,8 @@ fn lower_envelope<T: Sample>(f: &[T], out: &mut [u32], stack: &mut Vec<Site>) {
             };
         }
         let d = qi - cur.v;
-        *o = T::finish(d * d + fp);
+        let own = s.value().unwrap_or(i64::MAX);
+        *o = T::finish((d * d + fp).min(own));
     }
 }
 
@@ -170,7 +181,13 @@ pub fn edt_squared(
 
 /// Pass 1 from a class grid: `g` = 0 on the cells whose class satisfies `feature`, FAR elsewhere, then
 /// the column sweeps. Branch-free over contiguous rows of u16, so it vectorises.
-fn column_pass_classes(nx: usize, ny: usize, cls: &[u8], feature: impl Fn(u8) -> bool, g: &mut Vec<u16>) {
+fn column_pass_classes(
+    nx: usize,
+    ny: usize,
+    cls: &[u8],
+    feature: impl Fn(u8) -> bool,
+    g: &mut Vec<u16>,
+) {
     g.clear();
     g.extend(cls.iter().map(|&c| if feature(c) { 0 } else { FAR }));
     column_pass(nx, ny, g);

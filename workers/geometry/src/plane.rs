@@ -102,15 +102,24 @@ pub(crate) fn fit_ground_plane_with(
         if !ok_geometry && best_ok.is_some() {
             continue; // cannot win and the diagnosis is no longer needed
         }
-        let (inliers, below) = score(
-            &s.sx,
-            &s.sy,
-            &s.sz,
+        // Once a floor-like best exists, only a floor-like hypothesis with more inliers can matter
+        // (the best of any kind is only reported when no floor-like one exists): scoring stops as soon
+        // as the remaining points cannot lift it above the best. Counts are exact either way.
+        let cap = if ok_geometry {
+            best_ok.map(|b| b.inliers)
+        } else {
+            None
+        };
+        let Some((inliers, below)) = score_bounded(
+            (&s.sx, &s.sy, &s.sz),
             &n,
             d,
             params.inlier_threshold,
             params.below_margin,
-        );
+            cap,
+        ) else {
+            continue;
+        };
         let h = Hypothesis {
             n,
             d,
@@ -227,23 +236,26 @@ fn gather_valid(pm: &PointMap, s: &mut PlaneScratch) {
         v.clear();
         v.resize(n + 1, 0.0);
     }
-    let (xs, ys, zs) = (&mut s.xs[..], &mut s.ys[..], &mut s.zs[..]);
+    // slices of exactly n + 1 and a cursor clamped to n: the compiler drops the bounds checks
+    let (xs, ys, zs) = (&mut s.xs[..n + 1], &mut s.ys[..n + 1], &mut s.zs[..n + 1]);
     let mut k = 0usize;
     match pm.mask() {
         Some(mask) => {
             for (p, &m) in pts.iter().zip(mask) {
-                xs[k] = p[0];
-                ys[k] = p[1];
-                zs[k] = p[2];
-                k += ((m != 0) & all_finite(p)) as usize;
+                let c = k.min(n);
+                xs[c] = p[0];
+                ys[c] = p[1];
+                zs[c] = p[2];
+                k = c + ((m != 0) & all_finite(p)) as usize;
             }
         }
         None => {
             for p in pts {
-                xs[k] = p[0];
-                ys[k] = p[1];
-                zs[k] = p[2];
-                k += all_finite(p) as usize;
+                let c = k.min(n);
+                xs[c] = p[0];
+                ys[c] = p[1];
+                zs[c] = p[2];
+                k = c + all_finite(p) as usize;
             }
         }
     }
@@ -304,6 +316,38 @@ fn plane_through(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> Option<([f64; 3], f64
         d = -d;
     }
     d.is_finite().then_some((n, d))
+}
+
+/// [`score`] in blocks of 256 points; `None` as soon as even all the remaining points would not give
+/// more than `cap` inliers.
+fn score_bounded(
+    (xs, ys, zs): (&[f32], &[f32], &[f32]),
+    n: &[f64; 3],
+    d: f64,
+    thr: f64,
+    margin: f64,
+    cap: Option<usize>,
+) -> Option<(usize, usize)> {
+    const BLOCK: usize = 256;
+    let Some(cap) = cap else {
+        return Some(score(xs, ys, zs, n, d, thr, margin));
+    };
+    let len = xs.len().min(ys.len()).min(zs.len());
+    let (mut inl, mut below, mut left) = (0usize, 0usize, len);
+    for ((bx, by), bz) in xs[..len]
+        .chunks(BLOCK)
+        .zip(ys[..len].chunks(BLOCK))
+        .zip(zs[..len].chunks(BLOCK))
+    {
+        let (i, b) = score(bx, by, bz, n, d, thr, margin);
+        inl += i;
+        below += b;
+        left -= bx.len();
+        if inl + left <= cap {
+            return None;
+        }
+    }
+    Some((inl, below))
 }
 
 /// (inliers, clearly-below) counts of plane `(n, d)` over the subsample; branch-free so it vectorises.
@@ -432,7 +476,6 @@ fn moments(xs: &[f32], ys: &[f32], zs: &[f32], n: &[f64; 3], d: f64, thr: f64) -
     let (mut qx, mut qy, mut qz) = ([0f32; B], [0f32; B], [0f32; B]);
     let (mut w, mut wx, mut wy, mut wz, mut wr) =
         ([0f32; B], [0f32; B], [0f32; B], [0f32; B], [0f32; B]);
-    let ones = [1f32; B];
     for ((bx, by), bz) in xs.chunks(B).zip(ys.chunks(B)).zip(zs.chunks(B)) {
         let m = bx.len();
         for i in 0..m {
@@ -452,19 +495,32 @@ fn moments(xs: &[f32], ys: &[f32], zs: &[f32], n: &[f64; 3], d: f64, thr: f64) -
         for a in [&mut w, &mut wx, &mut wy, &mut wz, &mut wr] {
             a[m..].fill(0.0);
         }
-        out.count += dot(&w, &ones).round() as usize;
-        out.s1[0] += dot(&wx, &ones);
-        out.s1[1] += dot(&wy, &ones);
-        out.s1[2] += dot(&wz, &ones);
+        out.count += lane_sum(&w).round() as usize;
+        out.s1[0] += lane_sum(&wx);
+        out.s1[1] += lane_sum(&wy);
+        out.s1[2] += lane_sum(&wz);
         out.s2[0] += dot(&wx, &qx);
         out.s2[1] += dot(&wx, &qy);
         out.s2[2] += dot(&wx, &qz);
         out.s2[3] += dot(&wy, &qy);
         out.s2[4] += dot(&wy, &qz);
         out.s2[5] += dot(&wz, &qz);
-        out.sum_r2 += dot(&wr, &ones);
+        out.sum_r2 += lane_sum(&wr);
     }
     out
+}
+
+/// Σ a over a block in 8 f32 lanes (vectorises), returned in f64; the same lanes and order as
+/// [`dot`] with a vector of ones.
+#[inline]
+fn lane_sum<const B: usize>(a: &[f32; B]) -> f64 {
+    let mut acc = [0f32; 8];
+    for ca in a.chunks_exact(8) {
+        for l in 0..8 {
+            acc[l] += ca[l];
+        }
+    }
+    acc.iter().map(|&v| v as f64).sum()
 }
 
 /// Σ a·b over a block in 8 f32 lanes (vectorises), returned in f64.

@@ -123,6 +123,51 @@ mod esdf {
                 prop_assert_eq!(b.map_or(u32::MAX, |b| b as u32), out[q]);
             }
         }
+
+        /// Plateaus and repeated values (what pass 1 of a binary image produces) exercise the pruning
+        /// of sites that are at least as high as both neighbours.
+        #[test]
+        fn edt_1d_with_plateaus_equals_brute_force(f in proptest::collection::vec(prop_oneof![Just(u32::MAX), Just(0u32), Just(1), Just(4), Just(9), Just(16)], 0..60)) {
+            let mut out = vec![0u32; f.len()];
+            let mut scratch = EdtScratch::default();
+            // twice with one scratch: reuse must not leak state between rows
+            for _ in 0..2 {
+                edt_squared_1d(&f, &mut out, &mut scratch);
+                #[allow(clippy::needless_range_loop)]
+                for q in 0..f.len() {
+                    let b = f.iter().enumerate().filter(|(_, v)| **v != u32::MAX)
+                        .map(|(p, &v)| (q as i64 - p as i64).pow(2) as u64 + v as u64).min();
+                    prop_assert_eq!(b.map_or(u32::MAX, |b| b as u32), out[q]);
+                }
+            }
+        }
+
+        #[test]
+        fn edt_2d_squared_equals_brute_force(nx in 1usize..33, ny in 1usize..33, density in 0u64..6, seed in any::<u64>()) {
+            let mut state = seed | 1;
+            let feat: Vec<bool> = (0..nx * ny).map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                state % 64 < density * density
+            }).collect();
+            let mut out = Vec::new();
+            edt_squared(nx, ny, |i| feat[i], &mut out, &mut EdtScratch::default());
+            prop_assert_eq!(out.len(), nx * ny);
+            for ix in 0..nx {
+                for iy in 0..ny {
+                    let mut best = u32::MAX;
+                    for jx in 0..nx {
+                        for jy in 0..ny {
+                            if feat[jx * ny + jy] {
+                                best = best.min((ix.abs_diff(jx).pow(2) + iy.abs_diff(jy).pow(2)) as u32);
+                            }
+                        }
+                    }
+                    prop_assert_eq!(out[ix * ny + iy], best, "cell ({}, {}) of {}×{}", ix, iy, nx, ny);
+                }
+            }
+        }
     }
 
     #[test]

@@ -3,9 +3,9 @@
 //!
 //! Per 16-sample vector, in two passes over the horizon: phase A draws the counter-based noise
 //! (SplitMix64 of the sample's Weyl state) → Box–Muller → clip, stores the controls and sums the control
-//! terms (no loop-carried chain, so steps overlap); phase B runs the unicycle (heading carried as (cos θ, sin θ), rotated by the polynomial sincos of
-//! ω·Δt each step), the
-//! bilinear ESDF lookup (AVX-512: 4 gathers of 8 packed (v, v_next) pairs per 16 lanes; elsewhere 4
+//! terms (no loop-carried chain, so steps overlap); phase B runs the unicycle (the heading carried as
+//! (cos θ, sin θ), rotated each step by the polynomial sincos of ω·Δt), the bilinear ESDF lookup on the
+//! edge-padded grid (AVX-512: 4 gathers of 8 packed (v, v_next) pairs per 16 lanes; elsewhere 4
 //! gathers of the f32 grid) and the goal and clearance terms. The clipped controls are kept in the caller-owned scratch (`BLOCK_SAMPLES × H × 2` f32,
 //! L2-resident) for the block's weighted sums, which are accumulated per lane in sample order (f32, 8
 //! fused terms), then over the 16 lanes in lane order in f64: the same order in every backend and for
@@ -21,11 +21,15 @@ pub(crate) const VECS_PER_BLOCK: usize = BLOCK_SAMPLES / LANES;
 
 /// Everything a block needs, in f32 for the hot loop.
 pub(crate) struct Ctx<'a> {
+    /// The ESDF padded with a one-cell border (`planner::pad_grid`), row stride `stride = ny + 2`.
     pub esdf: &'a [f32],
-    /// `(esdf[b], esdf[b + 1])` per cell (`simd::pair_grid`).
+    /// `(esdf[b], esdf[b + 1])` per padded cell (`simd::pair_grid`).
     pub pairs: &'a [u64],
     pub nx: i32,
     pub ny: i32,
+    pub stride: i32,
+    /// The padded grid has at most 2^24 cells: cell indices are exact in f32.
+    pub small_grid: bool,
     pub x0: f32,
     pub y0: f32,
     pub inv_res: f32,
@@ -327,12 +331,12 @@ fn phase_b<S: Simd, const SMALL_TURN: bool>(
     let (gx, gy) = (s.splat(ctx.gx), s.splat(ctx.gy));
     let (x0, y0) = (s.splat(ctx.x0), s.splat(ctx.y0));
     let inv_res = s.splat(ctx.inv_res);
-    let m_half = s.splat(-0.5);
-    let (nx_hi, ny_hi) = (s.splat(ctx.nx as f32 - 0.5), s.splat(ctx.ny as f32 - 0.5));
-    let (nx_m1, ny_m1) = (s.splat((ctx.nx - 1) as f32), s.splat((ctx.ny - 1) as f32));
-    let (nx_m2, ny_m2) = (s.splat((ctx.nx - 2) as f32), s.splat((ctx.ny - 2) as f32));
-    let ny_i = s.isplat(ctx.ny);
+    let half = s.splat(0.5);
+    let (nx_hi, ny_hi) = (s.splat(ctx.nx as f32 + 0.5), s.splat(ctx.ny as f32 + 0.5));
+    let stride_i = s.isplat(ctx.stride);
+    let stride_f = s.splat(ctx.stride as f32);
     let radius = s.splat(ctx.radius);
+    let radius_pos = ctx.radius > 0.0;
     let margin = s.splat(ctx.margin);
 
     let mut x = [zero; PAIR];
@@ -376,28 +380,38 @@ fn phase_b<S: Simd, const SMALL_TURN: bool>(
             o.sum_d = s.add(o.sum_d, s.sqrt(o.d2));
             o.min_d2 = s.min(o.min_d2, o.d2);
 
-            // bilinear ESDF lookup on cell centres, closed domain, outside → 0 and invalid
-            let fx = s.fma(s.sub(x[k], x0), inv_res, m_half);
-            let fy = s.fma(s.sub(y[k], y0), inv_res, m_half);
+            // bilinear ESDF lookup on cell centres, closed domain, outside → 0 and invalid. Index
+            // coordinates in the padded grid (cell centre i of the ESDF at i + 1): the domain is
+            // [0.5, n + 0.5], where the border makes the reference's clamping implicit. Outside it the
+            // index is clamped by `corners` and the value discarded.
+            let fx = s.fma(s.sub(x[k], x0), inv_res, half);
+            let fy = s.fma(s.sub(y[k], y0), inv_res, half);
             let valid = s.and_m(
-                s.and_m(s.ge(fx, m_half), s.le(fx, nx_hi)),
-                s.and_m(s.ge(fy, m_half), s.le(fy, ny_hi)),
+                s.and_m(s.ge(fx, half), s.le(fx, nx_hi)),
+                s.and_m(s.ge(fy, half), s.le(fy, ny_hi)),
             );
-            let fxc = s.min(s.max(fx, zero), nx_m1);
-            let fyc = s.min(s.max(fy, zero), ny_m1);
-            let i0 = s.min(s.floor(fxc), nx_m2);
-            let j0 = s.min(s.floor(fyc), ny_m2);
-            let tx = s.sub(fxc, i0);
-            let ty = s.sub(fyc, j0);
-            let base = s.iadd(s.imul(s.cvt_i(i0), ny_i), s.cvt_i(j0));
-            let (v00, v01, v10, v11) = s.corners(ctx.esdf, ctx.pairs, base, ctx.ny);
+            let i0 = s.floor(fx);
+            let j0 = s.floor(fy);
+            let tx = s.sub(fx, i0);
+            let ty = s.sub(fy, j0);
+            let base = if ctx.small_grid {
+                s.cvt_i(s.fma(i0, stride_f, j0))
+            } else {
+                s.iadd(s.imul(s.cvt_i(i0), stride_i), s.cvt_i(j0))
+            };
+            let (v00, v01, v10, v11) = s.corners(ctx.esdf, ctx.pairs, base, ctx.stride);
             let a0 = s.fma(s.sub(v01, v00), ty, v00);
             let a1 = s.fma(s.sub(v11, v10), ty, v10);
             let val = s.select(valid, s.fma(s.sub(a1, a0), tx, a0), zero);
             let c = s.sub(val, radius);
             let pen = s.max(s.sub(margin, c), zero);
             o.sum_pen = s.fma(pen, pen, o.sum_pen);
-            let coll = s.or_m(s.lt(c, zero), s.not_m(valid));
+            // outside the domain c = −r, so with r > 0 the clearance test alone counts it
+            let coll = if radius_pos {
+                s.lt(c, zero)
+            } else {
+                s.or_m(s.lt(c, zero), s.not_m(valid))
+            };
             o.n_coll = s.add(o.n_coll, s.select(coll, one, zero));
         }
     }

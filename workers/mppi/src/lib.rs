@@ -65,8 +65,8 @@ pub struct EsdfView<'a> {
 }
 
 impl<'a> EsdfView<'a> {
-    /// Check the view: `data.len() == nx * ny`, `nx, ny >= 2`, at most 2^31 − 1 cells, finite positive
-    /// resolution, finite origin, finite values.
+    /// Check the view: `data.len() == nx * ny`, `nx, ny >= 2`, at most 2^31 − 1 cells with a one-cell
+    /// border (`(nx + 2)·(ny + 2)`), finite positive resolution, finite origin, finite values.
     pub fn validate(&self) -> Result<(), MppiError> {
         let bad = |s: String| Err(MppiError::InvalidEsdf(s));
         if self.nx < 2 || self.ny < 2 {
@@ -86,7 +86,10 @@ impl<'a> EsdfView<'a> {
                 self.ny
             ));
         }
-        if cells > i32::MAX as usize || self.nx > (1 << 24) || self.ny > (1 << 24) {
+        if self.nx > (1 << 24)
+            || self.ny > (1 << 24)
+            || (self.nx as u64 + 2) * (self.ny as u64 + 2) > i32::MAX as u64
+        {
             return bad(format!("grid {}×{} is too large", self.nx, self.ny));
         }
         let r = self.resolution;

@@ -142,8 +142,8 @@ const ANGLE_STEP: f32 = std::f32::consts::FRAC_PI_2 / 4_194_304.0;
 pub(crate) fn gaussian<S: Simd>(s: S, bits23: S::I, bits24: S::I) -> (S::F, S::F) {
     // u1 = (2m + 1) / 2^24 ∈ [2^-24, 1 - 2^-24]: ln u1 = ln(2m + 1) − 24 ln 2, the odd integer
     // converted exactly and the 2^-24 folded into the exponent term.
-    let odd = s.iadd(s.iadd(bits23, bits23), s.isplat(1));
-    let r = s.sqrt(s.mul(ln_scaled(s, s.cvt_f(odd), 24.0), s.splat(-2.0)));
+    let odd = s.fma(s.cvt_f(bits23), s.splat(2.0), s.splat(1.0));
+    let r = s.sqrt(s.mul(ln_scaled(s, odd, 24.0), s.splat(-2.0)));
     // angle: the low 22 bits give a ∈ [-π/4, π/4) (so (cos a, sin a) covers the right quarter of the
     // circle); bit 23 negates the cosine (right → left quarter), bit 22 swaps the pair (→ top and
     // bottom quarters). Each of the four maps is a reflection, so the angle is uniform on the circle and
@@ -199,7 +199,13 @@ mod tests {
         // the quadrants are right at the edges too
         let edge = map1(
             |s, a| sincos(s, a).1,
-            &[-std::f32::consts::PI, std::f32::consts::PI, 0.0, 1.5707964, -1.5707964],
+            &[
+                -std::f32::consts::PI,
+                std::f32::consts::PI,
+                0.0,
+                1.5707964,
+                -1.5707964,
+            ],
         );
         assert!((edge[0] + 1.0).abs() < 1e-6 && (edge[1] + 1.0).abs() < 1e-6 && edge[2] == 1.0);
     }
@@ -254,8 +260,16 @@ mod tests {
                 let off = (b24[i] & 0x3F_FFFF) as f64 / 4_194_304.0 * std::f64::consts::FRAC_PI_2;
                 let r = (-2.0 * u1.ln()).sqrt();
                 let a = off - std::f64::consts::FRAC_PI_4;
-                let c = if b24[i] & (1 << 23) != 0 { -a.cos() } else { a.cos() };
-                let (e0, e1) = if b24[i] & (1 << 22) != 0 { (a.sin(), c) } else { (c, a.sin()) };
+                let c = if b24[i] & (1 << 23) != 0 {
+                    -a.cos()
+                } else {
+                    a.cos()
+                };
+                let (e0, e1) = if b24[i] & (1 << 22) != 0 {
+                    (a.sin(), c)
+                } else {
+                    (c, a.sin())
+                };
                 worst = worst
                     .max((z0[i] as f64 - r * e0).abs())
                     .max((z1[i] as f64 - r * e1).abs());

@@ -110,6 +110,21 @@ fn exp64(x: f64) -> f64 {
     y * f64::from_bits(((ni + 1023) as u64) << 52)
 }
 
+/// Copy `esdf` into `out` with a one-cell border that repeats the nearest edge cell: bilinear
+/// interpolation on the padded grid at a point of the closed domain equals the reference's (coordinates
+/// clamped to the outermost cell centres), with no clamping in the hot loop.
+fn pad_grid(esdf: &EsdfView<'_>, out: &mut Vec<f32>) {
+    let (nx, ny) = (esdf.nx, esdf.ny);
+    out.clear();
+    out.reserve((nx + 2) * (ny + 2));
+    for i in 0..nx + 2 {
+        let row = &esdf.data[(i.clamp(1, nx) - 1) * ny..][..ny];
+        out.push(row[0]);
+        out.extend_from_slice(row);
+        out.push(row[ny - 1]);
+    }
+}
+
 /// An MPPI planner with its scratch (allocated on the first plan, reused after).
 pub struct Planner {
     params: MppiParams,
@@ -122,6 +137,8 @@ pub struct Planner {
     acc_w: Vec<f64>,
     best_v: Vec<f32>,
     best_w: Vec<f32>,
+    /// The ESDF with a one-cell border replicating its edges, `(nx + 2) × (ny + 2)`, x-index-major.
+    padded: Vec<f32>,
     pairs: Vec<u64>,
 }
 
@@ -144,6 +161,7 @@ impl Planner {
             acc_w: Vec::new(),
             best_v: Vec::new(),
             best_w: Vec::new(),
+            padded: Vec::new(),
             pairs: Vec::new(),
         }
     }
@@ -190,7 +208,8 @@ impl Planner {
         self.prepare(h, n_blocks, n_chunks);
 
         let f = |x: f64| x as f32;
-        crate::simd::pair_grid(esdf.data, &mut self.pairs);
+        pad_grid(esdf, &mut self.padded);
+        crate::simd::pair_grid(&self.padded, &mut self.pairs);
         let nominal = nominal_controls(goal, &p);
         for (t, u) in nominal.iter().enumerate() {
             self.nominal_v[t] = u[0];
@@ -203,10 +222,12 @@ impl Planner {
         let inv_lambda = 1.0 / p.lambda;
         for it in 0..p.iterations {
             let ctx = Ctx {
-                esdf: esdf.data,
+                esdf: &self.padded,
                 pairs: &self.pairs,
                 nx: esdf.nx as i32,
                 ny: esdf.ny as i32,
+                stride: esdf.ny as i32 + 2,
+                small_grid: self.padded.len() <= 1 << 24,
                 x0: esdf.origin_x,
                 y0: esdf.origin_y,
                 inv_res: 1.0 / esdf.resolution,

@@ -66,7 +66,9 @@ pub(crate) trait Simd: Copy + Send + Sync + 'static {
     fn select(self, m: Self::M, a: Self::F, b: Self::F) -> Self::F;
     fn to_bits(self, a: Self::F) -> Self::I;
     fn bits_f(self, a: Self::I) -> Self::F;
-    /// Truncating conversion; callers pass integral values well inside the i32 range.
+    /// Truncating conversion. Out of the i32 range backends differ (portable saturates, x86 gives
+    /// `i32::MIN`): the kernel only converts such values in lanes whose index `corners` clamps and whose
+    /// value it then discards.
     fn cvt_i(self, a: Self::F) -> Self::I;
     fn cvt_f(self, a: Self::I) -> Self::F;
     fn isplat(self, x: i32) -> Self::I;

@@ -111,3 +111,74 @@ fn portable_avx2_and_avx512_give_the_same_bits() {
         );
     }
 }
+
+/// The kernel's less common paths: a per-step turn |ω|·Δt above π/4 (full sincos with range reduction
+/// instead of the small-angle polynomial) and a padded grid above 2^24 cells (integer cell indices
+/// instead of f32 ones). Each must give the same bits in every backend and a sampled cost that agrees
+/// with the float64 re-evaluation.
+#[test]
+fn large_turn_and_large_grid_paths_agree_across_backends() {
+    let key = NoiseKey {
+        seed: 4,
+        frame_id: 2,
+        goal_index: 1,
+    };
+    let check = |params: &MppiParams, view: &vega_mppi::EsdfView<'_>, goal: [f32; 2]| {
+        let mut reference: Option<Vec<u64>> = None;
+        for b in [
+            Backend::Portable,
+            Backend::Avx2,
+            Backend::Avx512,
+            Backend::Auto,
+        ] {
+            let mut pl = Planner::with_backend(params.clone(), b);
+            let p = pool(2).install(|| pl.plan(view, goal, key)).unwrap();
+            assert!(
+                ((p.sampled_cost as f64) - p.cost).abs() <= 2e-4 * p.cost.max(1.0),
+                "{b:?}: sampled {} vs evaluated {}",
+                p.sampled_cost,
+                p.cost
+            );
+            match &reference {
+                None => reference = Some(bits(&p)),
+                Some(r) => assert_eq!(r, &bits(&p), "backend {b:?} differs from portable"),
+            }
+        }
+    };
+
+    // |ω|·Δt up to 1.0 rad per step
+    let turn = MppiParams {
+        w_min: -20.0,
+        w_max: 20.0,
+        samples: 300,
+        iterations: 2,
+        ..MppiParams::default()
+    };
+    let m = map();
+    check(&turn, &m.view(), [6.0, 1.0]);
+
+    // 4097 × 4097 cells at 5 mm: the padded grid has 4099² > 2^24 cells
+    let (n, res, x0, y0) = (4097usize, 0.005f32, -5.0f32, -10.24f32);
+    let mut data = vec![0.0f32; n * n];
+    for ix in 0..n {
+        let x = x0 as f64 + (ix as f64 + 0.5) * res as f64;
+        for iy in 0..n {
+            let y = y0 as f64 + (iy as f64 + 0.5) * res as f64;
+            data[ix * n + iy] = (crate::common::disc(x, y, 3.0, 0.3, 0.6)) as f32;
+        }
+    }
+    let view = vega_mppi::EsdfView {
+        data: &data,
+        nx: n,
+        ny: n,
+        resolution: res,
+        origin_x: x0,
+        origin_y: y0,
+    };
+    let big = MppiParams {
+        samples: 64,
+        iterations: 1,
+        ..MppiParams::default()
+    };
+    check(&big, &view, [5.5, 0.4]);
+}

@@ -66,11 +66,15 @@
 //! same size. A depth of 0, or outside `[min, max]`, gives an invalid point (mask 0, NaN coordinates).
 
 mod error;
+mod precomputed;
 mod rgbd;
 mod rng;
 mod synthetic;
 
 pub use error::PerceptionError;
+pub use precomputed::{
+    DEFAULT_PRECOMPUTED_FRAME_RATE, PrecomputedSource, write_frame as write_precomputed_frame, write_npy,
+};
 pub use rgbd::{
     DEFAULT_DEPTH_DIVISOR, DEFAULT_FRAME_RATE, DEFAULT_MAX_DEPTH, DEFAULT_MIN_DEPTH, DepthEncoding,
     RgbdSource,
@@ -305,6 +309,10 @@ pub fn open_source_with(
             let source = SyntheticSource::new(seed, params).map_err(|e| bad(e.to_string()))?;
             Ok(Box::new(source))
         }
+        "precomputed" => {
+            let path = rest.filter(|p| !p.is_empty()).ok_or_else(|| bad("expected precomputed:DIR".into()))?;
+            Ok(Box::new(PrecomputedSource::open(path)?))
+        }
         "rgbd" => {
             let path = rest
                 .filter(|p| !p.is_empty())
@@ -312,7 +320,7 @@ pub fn open_source_with(
             Ok(Box::new(RgbdSource::open(path)?))
         }
         other => Err(bad(format!(
-            "unknown source kind {other:?}; known kinds: synthetic[:SEED[:WxH]], rgbd:MANIFEST.toml"
+            "unknown source kind {other:?}; known kinds: synthetic[:SEED[:WxH]], rgbd:MANIFEST.toml, precomputed:DIR"
         ))),
     }
 }

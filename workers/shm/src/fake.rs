@@ -21,7 +21,7 @@ fn mix(mut z: u64) -> u64 {
 /// The fake frame `id` of size `width`×`height` with a `jpeg_bytes`-byte pseudo-JPEG.
 pub fn fake_frame(id: u64, width: u32, height: u32, jpeg_bytes: usize) -> ShmFrame {
     let n = width as usize * height as usize;
-    let seed = mix(id ^ 0x5EED_0F_FA4E);
+    let seed = mix(id ^ 0x005E_ED0F_FA4E);
     let (fx, fy) = (0.8 * width as f64, 0.8 * width as f64);
     let (cx, cy) = (0.5 * width as f64, 0.5 * height as f64);
     let mut points = Vec::with_capacity(n);

@@ -9,8 +9,11 @@
 //! last frame). The producer keeps each unacknowledged frame and redelivers it when iceoryx2's dead-node
 //! detection says its planner is gone. See [`transport`] for the protocol and [`layout`] for the bytes.
 //!
-//! This is the workspace's one crate with `unsafe`: the iceoryx2 derive (`ZeroCopySend`), reinterpreting
-//! a loan's words as bytes, and `assume_init` after the encoder wrote every byte; all in `transport`.
+//! This is the workspace's one crate with `unsafe`, each use with a `SAFETY:` comment: in `transport`
+//! (module-level allow) the iceoryx2 derive (`ZeroCopySend`), viewing a loan's words as bytes and
+//! `assume_init` after the encoder wrote every byte; in `layout` (one function) `Vec::set_len` after the
+//! encoder initialised the spare capacity. Reading needs none: `bytemuck`'s checked casts view the
+//! payload in place.
 
 mod bench;
 mod error;

@@ -286,13 +286,9 @@ impl FrameProducer {
             .create()
             .map_err(|e| match e {
                 iceoryx2::service::port_factory::server::ServerCreateError::ExceedsMaxSupportedServers => {
-                    ShmError::ProducerExists { instance: String::new() }
+                    ShmError::ProducerExists { instance: cfg.instance.clone() }
                 }
                 e => ShmError::ipc("server create", e),
-            })
-            .map_err(|e| match e {
-                ShmError::ProducerExists { .. } => ShmError::ProducerExists { instance: cfg.instance.clone() },
-                e => e,
             })?;
         Ok(Self {
             cfg: cfg.clone(),

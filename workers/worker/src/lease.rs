@@ -490,7 +490,7 @@ async fn run_one(
     tokio::pin!(run);
     let joined = tokio::select! {
         r = &mut run => r,
-        _ = stop.wait_for(|s| *s) => {
+        _ = async { drop(stop.wait_for(|s| *s).await) } => {
             // Stopping (SIGTERM/SIGINT): cancel the shard and wait for the pipeline to notice.
             shared.cancel.store(true, Ordering::Relaxed);
             (&mut run).await

@@ -3,9 +3,12 @@
 //! Kernels (`vega-geometry`, `vega-goals`, `vega-mppi`) are pure and know nothing of job specs or files;
 //! this crate converts a [`vega_proto::spec::JobSpec`] into their parameter structs ([`convert`]), runs a
 //! frame through them ([`pipeline::process_frame`]), and turns whole frame ranges into MCAP shards
-//! ([`pipeline::run_shard`]), which is what `vega generate` and the cluster worker both call.
+//! ([`pipeline::run_shard`]), which is what `vega generate` and the cluster worker both call. [`lease`] is
+//! the cluster worker's loop: lease a shard from the coordinator over Zenoh, run it, renew the lease with
+//! progress, upload the finished shard.
 
 pub mod convert;
+pub mod lease;
 pub mod pipeline;
 
 /// Errors of the worker crate. Bad *frames* are not errors: they become reject records in the shard.
