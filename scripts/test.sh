@@ -11,7 +11,8 @@ torch_log=$(mktemp)
 pip install --quiet -r scripts/requirements-torch.txt >"$torch_log" 2>&1 &
 torch_pid=$!
 
-cargo build --release --workspace --bins
+# One build: `cargo test` also builds the `vega` binary the integration and Python tests run (a separate
+# `cargo build` would compile the dependencies a second time with other unified features).
 cargo test --release --workspace
 
 if ! wait "$torch_pid"; then
