@@ -72,6 +72,14 @@ mod rng;
 mod synthetic;
 
 pub use error::PerceptionError;
+
+/// Entry `id` of a file-backed source's frame list, or `FrameOutOfRange`.
+pub(crate) fn frame_entry<T>(frames: &[T], id: u64) -> Result<&T, PerceptionError> {
+    usize::try_from(id)
+        .ok()
+        .and_then(|i| frames.get(i))
+        .ok_or(PerceptionError::FrameOutOfRange { id, len: frames.len() as u64 })
+}
 pub use precomputed::{
     DEFAULT_PRECOMPUTED_FRAME_RATE, PrecomputedSource, write_frame as write_precomputed_frame, write_npy,
 };

@@ -168,10 +168,7 @@ impl FrameSource for PrecomputedSource {
     }
 
     fn frame(&self, id: u64) -> Result<Frame, PerceptionError> {
-        let files = usize::try_from(id)
-            .ok()
-            .and_then(|i| self.frames.get(i))
-            .ok_or(PerceptionError::FrameOutOfRange { id, len: self.frames.len() as u64 })?;
+        let files = crate::frame_entry(&self.frames, id)?;
         let decode_err = |path: &Path, reason: String| PerceptionError::Decode { frame: id, path: path.to_path_buf(), reason };
 
         let bytes = read(id, &files.points)?;

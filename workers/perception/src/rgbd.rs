@@ -460,13 +460,7 @@ impl FrameSource for RgbdSource {
     }
 
     fn frame(&self, id: u64) -> Result<Frame, PerceptionError> {
-        let files = usize::try_from(id)
-            .ok()
-            .and_then(|i| self.frames.get(i))
-            .ok_or(PerceptionError::FrameOutOfRange {
-                id,
-                len: self.frames.len() as u64,
-            })?;
+        let files = crate::frame_entry(&self.frames, id)?;
         let k = self.intrinsics;
 
         let depth_bytes = read_bytes(id, &files.depth)?;
