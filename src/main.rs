@@ -57,7 +57,7 @@ enum Command {
     /// Run a coordinator (durable job state, leases, shard store), optionally as the Zenoh router.
     Coordinator(cmd::cluster::CoordinatorArgs),
     /// Run a worker: lease shards from a coordinator, compute them, upload them.
-    Worker(cmd::cluster::WorkerArgs),
+    Worker(cmd::worker::WorkerArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -76,7 +76,7 @@ fn main() -> std::process::ExitCode {
         Command::Pull(a) => cmd::cluster::run_pull(a),
         Command::Cancel(a) => cmd::cluster::run_cancel(a),
         Command::Coordinator(a) => cmd::cluster::run_coordinator(a),
-        Command::Worker(a) => cmd::cluster::run_worker(a),
+        Command::Worker(a) => cmd::worker::run_worker(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

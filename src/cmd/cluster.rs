@@ -18,8 +18,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use vega_coordinator::net::{DEFAULT_ENDPOINT, Mode, NetConfig};
 use vega_coordinator::protocol::{DEFAULT_CLUSTER, JobState, JobStatus, ShardState, StatusReply};
 use vega_coordinator::{Client, Coordinator, CoordinatorConfig, PullOutcome};
-use vega_proto::spec::{JobSpec, ShardPlan};
-use vega_worker::lease::{self, LeaseConfig, RunError, RunOutput, RunProgress, ShardRunner};
+use vega_proto::spec::JobSpec;
 
 /// Where a client finds the coordinator.
 #[derive(clap::Args, Clone, Debug)]
@@ -48,7 +47,7 @@ impl ConnectArgs {
     }
 }
 
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+pub(crate) fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("starting the async runtime")
 }
 
@@ -107,7 +106,7 @@ fn coordinator_config(args: &CoordinatorArgs) -> anyhow::Result<CoordinatorConfi
     Ok(cfg)
 }
 
-async fn stop_signal() {
+pub(crate) async fn stop_signal() {
     use tokio::signal::unix::{SignalKind, signal};
     match (signal(SignalKind::terminate()), signal(SignalKind::interrupt())) {
         (Ok(mut t), Ok(mut i)) => {
@@ -137,109 +136,6 @@ pub fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         );
         coord.serve_until(stop_signal()).await?;
         eprintln!("vega coordinator: stopped");
-        Ok(())
-    })
-}
-
-// ---------------------------------------------------------------------------------------------------------
-// vega worker
-
-#[derive(clap::Args, Debug)]
-pub struct WorkerArgs {
-    /// Zenoh endpoint of the coordinator / router.
-    #[arg(long, default_value = DEFAULT_ENDPOINT)]
-    pub connect: String,
-    /// Pipeline threads (default: all cores).
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Where shards are written before upload.
-    #[arg(long, default_value = ".vega-worker")]
-    pub work_dir: PathBuf,
-    #[arg(long, default_value = DEFAULT_CLUSTER)]
-    pub cluster: String,
-    /// Worker id (default: host-pid-random).
-    #[arg(long)]
-    pub id: Option<String>,
-    /// Zenoh transport lease in ms [env: VEGA_TRANSPORT_LEASE_MS].
-    #[arg(long)]
-    pub transport_lease_ms: Option<u64>,
-    /// Zenoh JSON5 config file to start from (TLS).
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
-    /// Exit after this many leases.
-    #[arg(long)]
-    pub max_shards: Option<u64>,
-    /// Exit after this many seconds without work.
-    #[arg(long)]
-    pub exit_when_idle: Option<f64>,
-}
-
-/// The real pipeline behind the lease loop.
-pub struct PipelineRunner;
-
-impl ShardRunner for PipelineRunner {
-    fn check(&self, spec: &JobSpec) -> Result<(), String> {
-        vega_worker::pipeline::check_source(spec).map_err(|e| e.to_string())
-    }
-
-    fn run(
-        &self,
-        spec: &JobSpec,
-        shard: &ShardPlan,
-        out_dir: &Path,
-        progress: &(dyn Fn(RunProgress) + Sync),
-        cancel: &AtomicBool,
-    ) -> Result<RunOutput, RunError> {
-        std::fs::create_dir_all(out_dir).map_err(|e| RunError::Failed(format!("create {}: {e}", out_dir.display())))?;
-        let p = |sp: vega_worker::pipeline::ShardProgress| {
-            progress(RunProgress { frames_done: sp.frames_done, rejects: sp.rejects, frames_total: sp.frames_total })
-        };
-        match vega_worker::pipeline::run_shard(spec, shard, out_dir, &p, cancel) {
-            Ok(o) => Ok(RunOutput {
-                path: o.path,
-                digest_hex: o.digest_hex,
-                bytes: o.bytes,
-                n_frames: o.n_frames,
-                n_rejects: o.n_rejects,
-                rejects_by_reason: o.rejects_by_reason,
-            }),
-            Err(vega_worker::WorkerError::Cancelled) => Err(RunError::Cancelled),
-            Err(e) => Err(RunError::Failed(e.to_string())),
-        }
-    }
-}
-
-pub fn run_worker(args: WorkerArgs) -> anyhow::Result<()> {
-    if let Some(n) = args.threads {
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("configuring worker threads")?;
-    }
-    let transport_lease_ms = match args.transport_lease_ms {
-        Some(v) => Some(v),
-        None => vega_coordinator::net::env_ms("VEGA_TRANSPORT_LEASE_MS")?,
-    };
-    let cfg = LeaseConfig {
-        connect: vec![args.connect.clone()],
-        cluster: args.cluster.clone(),
-        worker_id: args.id.clone().unwrap_or_else(lease::default_worker_id),
-        work_dir: args.work_dir.clone(),
-        transport_lease_ms,
-        zenoh_config: args.zenoh_config.clone(),
-        max_shards: args.max_shards,
-        exit_when_idle: args.exit_when_idle.map(Duration::from_secs_f64),
-    };
-    runtime()?.block_on(async move {
-        let (tx, rx) = tokio::sync::watch::channel(false);
-        tokio::spawn(async move {
-            stop_signal().await;
-            let _ = tx.send(true);
-        });
-        let id = cfg.worker_id.clone();
-        eprintln!("vega worker {id}: connecting to {}", args.connect);
-        let stats = lease::run_lease_loop(cfg, Arc::new(PipelineRunner), rx).await?;
-        eprintln!(
-            "vega worker {id}: stopped after {} lease(s): {} accepted, {} duplicate, {} ignored, {} failed, {} abandoned",
-            stats.leases, stats.accepted, stats.duplicates, stats.ignored, stats.failed, stats.abandoned
-        );
         Ok(())
     })
 }

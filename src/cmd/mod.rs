@@ -8,7 +8,9 @@ pub mod generate;
 pub mod inspect;
 pub mod plan;
 pub mod render;
+pub mod worker;
 
+#[cfg(test)]
 use std::path::PathBuf;
 
 /// The `shared/` folder beside the repository (tests and benchmarks that compare with the reference).
