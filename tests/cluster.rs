@@ -130,14 +130,36 @@ struct Cluster {
     coord: Option<Proc>,
     workers: Vec<Option<Proc>>,
     spawned: usize,
+    /// Extra arguments of the coordinator (`--zenoh-config ...`).
+    coord_args: Vec<String>,
+    /// Extra arguments of every worker and client command.
+    client_args: Vec<String>,
 }
 
 impl Cluster {
     fn new(name: &str) -> Cluster {
-        let dir = tmpdir(name);
-        let mut c = Cluster { dir, ep: free_endpoint(), coord: None, workers: Vec::new(), spawned: 0 };
+        Cluster::with(tmpdir(name), free_endpoint(), Vec::new(), Vec::new())
+    }
+
+    fn with(dir: PathBuf, ep: String, coord_args: Vec<String>, client_args: Vec<String>) -> Cluster {
+        let mut c = Cluster { dir, ep, coord: None, workers: Vec::new(), spawned: 0, coord_args, client_args };
         c.start_coordinator();
         c
+    }
+
+    /// `--connect EP --cluster CLUSTER` plus the client arguments.
+    fn net(&self) -> Vec<String> {
+        let mut v = vec!["--connect".to_string(), self.ep.clone(), "--cluster".into(), CLUSTER.into()];
+        v.extend(self.client_args.iter().cloned());
+        v
+    }
+
+    /// `vega ARGS... <net>`, which must succeed.
+    fn vega_ok(&self, args: &[&str]) -> Output {
+        let mut all: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        all.extend(self.net());
+        let refs: Vec<&str> = all.iter().map(String::as_str).collect();
+        run_ok(&refs)
     }
 
     fn log(&self) -> std::fs::File {
@@ -150,6 +172,7 @@ impl Cluster {
             .args(["coordinator", "--listen", &self.ep, "--cluster", CLUSTER])
             .args(["--lease-ms", &LEASE_MS.to_string(), "--transport-lease-ms", &TRANSPORT_LEASE_MS.to_string()])
             .args(["--max-attempts", "100"])
+            .args(&self.coord_args)
             .arg("--state")
             .arg(self.dir.join("state"))
             .stdin(Stdio::null())
@@ -165,7 +188,9 @@ impl Cluster {
         self.spawned += 1;
         let log = self.log();
         let mut cmd = Command::new(vega());
-        cmd.args(["worker", "--connect", &self.ep, "--cluster", CLUSTER, "--threads", "1"])
+        cmd.arg("worker")
+            .args(self.net())
+            .args(["--threads", "1"])
             .args(["--transport-lease-ms", &TRANSPORT_LEASE_MS.to_string()])
             .args(["--id", &format!("tw{i}-{}", std::process::id())])
             .arg("--work-dir")
@@ -187,14 +212,15 @@ impl Cluster {
     fn submit(&self) -> u64 {
         let spec = self.dir.join("job.toml");
         std::fs::write(&spec, spec_text(FRAMES, PER_SHARD, SEED)).unwrap();
-        let out = run_ok(&["submit", spec.to_str().unwrap(), "--connect", &self.ep, "--cluster", CLUSTER, "--wait", "30"]);
+        let out = self.vega_ok(&["submit", spec.to_str().unwrap(), "--wait", "30"]);
         String::from_utf8_lossy(&out.stdout).trim().parse().expect("submit prints the job id")
     }
 
     /// `vega status JOB --json`; `None` while the coordinator is unreachable.
     fn status(&self, job: u64) -> Option<Value> {
         let out = Command::new(vega())
-            .args(["status", &job.to_string(), "--json", "--connect", &self.ep, "--cluster", CLUSTER, "--wait", "3"])
+            .args(["status", &job.to_string(), "--json", "--wait", "3"])
+            .args(self.net())
             .stdin(Stdio::null())
             .output()
             .ok()?;
@@ -243,7 +269,7 @@ impl Cluster {
         }
         assert_eq!(j["frames_kept"].as_u64().unwrap() + j["rejects"].as_u64().unwrap(), FRAMES);
         let to = self.dir.join(format!("pulled-{job}"));
-        run_ok(&["pull", &job.to_string(), "--to", to.to_str().unwrap(), "--connect", &self.ep, "--cluster", CLUSTER]);
+        self.vega_ok(&["pull", &job.to_string(), "--to", to.to_str().unwrap()]);
         let pulled = read_shards(&to);
         assert_eq!(&pulled, reference, "pulled shards of job {job} are byte-identical to `vega generate`");
     }
@@ -290,29 +316,189 @@ fn cluster_two_workers_match_generate() {
     let job = c.submit();
     let j = c.wait_done(job);
     c.check_job(job, &j);
-    // The human status renders.
-    let out = run_ok(&["status", "--connect", &c.ep, "--cluster", CLUSTER]);
+    // The human status renders: every job, and with `--shards` a row per shard.
+    let out = c.vega_ok(&["status"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains(&format!("job {job} [done]")), "{text}");
+    assert!(text.contains("workers: 2 alive"), "{text}");
+    assert!(text.contains(&format!("{FRAMES}/{FRAMES} frames")), "{text}");
+    let out = c.vega_ok(&["status", &job.to_string(), "--shards"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let rows = text.lines().filter(|l| l.trim_start().starts_with("shard ") && l.contains("done")).count();
+    assert_eq!(rows, reference().len(), "{text}");
+    // JSON: the coordinator's reply, with per-shard rows and digests.
+    let out = c.vega_ok(&["status", &job.to_string(), "--json"]);
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["jobs"][0]["state"], "done");
+    assert_eq!(v["jobs"][0]["frames_done"], FRAMES);
+    assert_eq!(v["jobs"][0]["shards"].as_array().unwrap().len(), reference().len());
+    assert_eq!(v["workers"].as_array().unwrap().iter().filter(|w| w["alive"] == true).count(), 2);
+    // `--watch` on a finished job prints its final table and exits 0 (not a terminal: no bars).
+    let out = c.vega_ok(&["status", &job.to_string(), "--watch", "--interval", "0.1"]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains(&format!("job {job} [done]")), "{text}");
 }
 
 #[test]
+fn cluster_status_watch_follows_a_job_to_its_end() {
+    let _ = reference();
+    let mut c = Cluster::new("watch");
+    let job = c.submit();
+    // Watching starts before any worker exists (the workers start once it printed its first line); it
+    // must follow the job to the end and exit 0.
+    let mut cmd = Command::new(vega());
+    cmd.args(["status", &job.to_string(), "--watch", "--interval", "0.2"]).args(c.net()).stdin(Stdio::null());
+    let mut watch = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let stdout = watch.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let first = rx.recv_timeout(JOB_TIMEOUT).unwrap_or_else(|_| panic!("the watch printed nothing\n{}", c.logs()));
+    assert!(first.starts_with(&format!("job {job} [running]")) && first.contains(&format!("0/{FRAMES} frames")), "{first}");
+    c.start_worker();
+    c.start_worker();
+    let out = wait_output(watch, JOB_TIMEOUT, &c);
+    reader.join().unwrap();
+    let text: Vec<String> = rx.try_iter().collect();
+    let text = text.join("\n");
+    assert!(out.status.success(), "watch failed: {text}\n{}", String::from_utf8_lossy(&out.stderr));
+    // One line per change, then the final table with the done job.
+    assert!(text.contains(&format!("job {job} [done]")), "{text}");
+    let j = c.wait_done(job);
+    c.check_job(job, &j);
+
+    // A cancelled job ends the watch with a non-zero status naming it.
+    let job2 = c.submit();
+    let mut cmd = Command::new(vega());
+    cmd.args(["status", &job2.to_string(), "--watch", "--interval", "0.1"]).args(c.net()).stdin(Stdio::null());
+    let watch = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    c.vega_ok(&["cancel", &job2.to_string()]);
+    let out = wait_output(watch, JOB_TIMEOUT, &c);
+    assert!(!out.status.success(), "watching a cancelled job exits non-zero");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("job {job2} was cancelled")), "{err}");
+}
+
+/// Waits for a child with a timeout (killing it and failing the test when it runs past).
+fn wait_output(mut child: Child, within: Duration, c: &Cluster) -> Output {
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if t0.elapsed() > within {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("still running after {within:?}: {}\n{}", String::from_utf8_lossy(&out.stdout), c.logs());
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// `openssl ARGS` in `dir` (arguments separated by spaces).
+fn openssl(dir: &Path, args: &str) {
+    let out = Command::new("openssl").args(args.split(' ')).current_dir(dir).stdin(Stdio::null()).output().unwrap();
+    assert!(out.status.success(), "openssl {args}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A CA and certificates signed by it, made with the `openssl` CLI as in deploy/README.md.
+fn make_tls_material(dir: &Path) {
+    let ec = "-newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes";
+    openssl(dir, &format!("req -x509 {ec} -days 30 -subj /CN=vega-test-ca -keyout ca-key.pem -out ca.pem"));
+    for who in ["coordinator", "worker"] {
+        openssl(
+            dir,
+            &format!("req {ec} -subj /CN=vega-{who} -addext subjectAltName=IP:127.0.0.1,DNS:localhost -keyout {who}-key.pem -out {who}.csr"),
+        );
+        openssl(
+            dir,
+            &format!("x509 -req -in {who}.csr -CA ca.pem -CAkey ca-key.pem -CAcreateserial -days 30 -copy_extensions copy -out {who}.pem"),
+        );
+    }
+}
+
+#[test]
+fn cluster_over_mutual_tls_completes_a_job() {
+    if Command::new("openssl").arg("version").stdout(Stdio::null()).stderr(Stdio::null()).status().is_err() {
+        assert_ne!(std::env::var("CI").as_deref(), Ok("true"), "the openssl CLI is needed for the TLS test under CI=true");
+        eprintln!("skipping: no openssl CLI to make the test certificates");
+        return;
+    }
+    let _ = reference();
+    let dir = tmpdir("tls");
+    make_tls_material(&dir);
+    let p = |f: &str| dir.join(f).to_string_lossy().into_owned();
+    let coord_cfg = dir.join("coordinator.json5");
+    std::fs::write(
+        &coord_cfg,
+        format!(
+            "{{ transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, listen_private_key: {:?}, listen_certificate: {:?}, enable_mtls: true }} }} }} }}\n",
+            p("ca.pem"),
+            p("coordinator-key.pem"),
+            p("coordinator.pem")
+        ),
+    )
+    .unwrap();
+    let client_cfg = dir.join("client.json5");
+    std::fs::write(
+        &client_cfg,
+        format!(
+            "{{ transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, connect_private_key: {:?}, connect_certificate: {:?}, enable_mtls: true, verify_name_on_connect: true }} }} }} }}\n",
+            p("ca.pem"),
+            p("worker-key.pem"),
+            p("worker.pem")
+        ),
+    )
+    .unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("tls/127.0.0.1:{port}");
+    let z = |f: &Path| vec!["--zenoh-config".to_string(), f.to_string_lossy().into_owned()];
+    let mut c = Cluster::with(dir, ep, z(&coord_cfg), z(&client_cfg));
+    c.start_worker();
+    let job = c.submit();
+    let j = c.wait_done(job);
+    c.check_job(job, &j);
+    // Without the CA, a client cannot get in: the connection is refused, not silently downgraded.
+    let plain = Command::new(vega())
+        .args(["status", "--json", "--connect", &c.ep, "--cluster", CLUSTER, "--wait", "2"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!plain.status.success(), "a client without the TLS config reached the coordinator");
+}
+
+#[test]
 fn cluster_up_matches_generate() {
     let reference = reference();
-    let dir = tmpdir("up");
-    let spec = dir.join("job.toml");
-    std::fs::write(&spec, spec_text(FRAMES, PER_SHARD, SEED)).unwrap();
-    let out = dir.join("out");
-    run_ok(&["up", "--workers", "2", "--threads", "2", "--config", spec.to_str().unwrap(), "--out", out.to_str().unwrap(), "--quiet"]);
-    assert_eq!(&read_shards(&out), reference);
-    let job: Value = serde_json::from_str(&std::fs::read_to_string(out.join("job.json")).unwrap()).unwrap();
-    assert_eq!(job["state"], "done");
-    assert_eq!(job["frames_requested"], FRAMES);
-    for s in job["shards"].as_array().unwrap() {
-        let name = s["file"].as_str().unwrap();
-        assert_eq!(s["blake3"].as_str().unwrap(), ref_digest(name));
+    // both worker layouts: the default perception/planner split over iceoryx2, and all-role workers
+    for (roles, logs) in [("split", &["perception", "planner0", "planner1"][..]), ("all", &["w0", "w1"][..])] {
+        let dir = tmpdir(&format!("up-{roles}"));
+        let spec = dir.join("job.toml");
+        std::fs::write(&spec, spec_text(FRAMES, PER_SHARD, SEED)).unwrap();
+        let out = dir.join("out");
+        run_ok(&[
+            "up", "--roles", roles, "--workers", "2", "--threads", "2", "--config", spec.to_str().unwrap(), "--out",
+            out.to_str().unwrap(), "--quiet",
+        ]);
+        assert_eq!(&read_shards(&out), reference, "--roles {roles}");
+        let job: Value = serde_json::from_str(&std::fs::read_to_string(out.join("job.json")).unwrap()).unwrap();
+        assert_eq!(job["state"], "done");
+        assert_eq!(job["frames_requested"], FRAMES);
+        assert!(job["timing"]["finished_s"].as_f64().unwrap() >= job["timing"]["submitted_s"].as_f64().unwrap());
+        for w in logs {
+            let log = std::fs::read_to_string(out.join("logs").join(format!("{w}.log"))).unwrap();
+            assert!(log.contains("stopped after"), "worker {w} (--roles {roles}) logged its summary: {log}");
+        }
+        for s in job["shards"].as_array().unwrap() {
+            let name = s["file"].as_str().unwrap();
+            assert_eq!(s["blake3"].as_str().unwrap(), ref_digest(name));
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -425,7 +611,7 @@ fn cluster_bad_specs_are_rejected_naming_the_field() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(field), "{text:?}: the error names `{field}`: {err}");
     }
-    let out = run_ok(&["status", "--json", "--connect", &c.ep, "--cluster", CLUSTER, "--wait", "30"]);
+    let out = c.vega_ok(&["status", "--json", "--wait", "30"]);
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["jobs"].as_array().unwrap().len(), 0, "nothing was submitted");
 }

@@ -8,3 +8,9 @@ mod cli;
 
 /// The cluster: coordinator and workers as real processes over Zenoh on loopback, with SIGKILL / SIGSTOP.
 mod cluster;
+
+/// Real-input sources: `video:` and the `python:` model source through the binary.
+mod sources;
+
+/// Split worker roles (one perception + planner processes over iceoryx2) with real processes and SIGKILL.
+mod roles;

@@ -171,7 +171,14 @@ impl Client {
     }
 
     pub async fn submit(&self, spec_toml: &str) -> Result<SubmitReply, CoordinatorError> {
-        self.rpc(method::SUBMIT, &SubmitRequest { spec_toml: spec_toml.to_string() }).await
+        self.rpc(method::SUBMIT, &SubmitRequest { spec_toml: spec_toml.to_string(), output: None }).await
+    }
+
+    /// Submits a job whose workers write their shards into `output` (an absolute directory that they and
+    /// the coordinator share) instead of uploading them.
+    pub async fn submit_to(&self, spec_toml: &str, output: &Path) -> Result<SubmitReply, CoordinatorError> {
+        let output = Some(output.to_string_lossy().into_owned());
+        self.rpc(method::SUBMIT, &SubmitRequest { spec_toml: spec_toml.to_string(), output }).await
     }
 
     pub async fn status(&self, job: Option<u64>, shards: bool) -> Result<StatusReply, CoordinatorError> {

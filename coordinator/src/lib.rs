@@ -10,7 +10,7 @@
 //! large payloads move in 1 MiB chunks, each BLAKE3-checked, and a shard becomes visible only once its whole
 //! digest matched and it was fsynced and renamed into place.
 //!
-//! Modules: [`protocol`] (wire types and keys), [`state`] (state machine), [`store`] (redb schema),
+//! Modules: [`protocol`] (the wire types and keys of [`vega_proto::wire`], re-exported), [`state`] (state machine), [`store`] (redb schema),
 //! [`server`] (the coordinator process), [`client`] (RPCs and pulls), [`net`] (Zenoh configs).
 
 /// The job spec (`vega_proto::spec`), re-exported.

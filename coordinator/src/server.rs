@@ -79,6 +79,7 @@ enum Msg {
     Rpc(zenoh::query::Query),
     Verified { req: CompleteRequest, query: zenoh::query::Query, result: Result<PathBuf, RpcError> },
     Liveliness { worker: String, alive: bool },
+    Progress(ProgressEvent),
     Shutdown,
 }
 
@@ -131,10 +132,12 @@ fn fsync_dir(dir: &Path) -> std::io::Result<()> {
     std::fs::File::open(dir)?.sync_all()
 }
 
-/// Plans a submitted spec.
-pub fn plan_job(spec_toml: &str) -> Result<JobPlan, RpcError> {
-    let spec = JobSpec::from_toml_str(spec_toml).map_err(|e| RpcError::new("bad_spec", e.to_string()))?;
-    if let Some(out) = &spec.output {
+/// Plans a submitted job: its spec, and where workers write the shards when not uploading them (the
+/// request's `output`, else the spec's).
+pub fn plan_job(req: &SubmitRequest) -> Result<JobPlan, RpcError> {
+    let spec = JobSpec::from_toml_str(&req.spec_toml).map_err(|e| RpcError::new("bad_spec", e.to_string()))?;
+    let output = req.output.clone().or_else(|| spec.output.clone());
+    if let Some(out) = &output {
         if !Path::new(out).is_absolute() {
             return Err(RpcError::new("bad_spec", format!("field `output`: `{out}` must be an absolute path on a shared filesystem")));
         }
@@ -146,7 +149,7 @@ pub fn plan_job(spec_toml: &str) -> Result<JobPlan, RpcError> {
         seed: spec.seed,
         frame_start: spec.frame_start,
         frame_end: spec.frame_end,
-        output: spec.output.clone(),
+        output,
         shards: spec.plan_shards(),
     })
 }
@@ -216,6 +219,16 @@ impl Coordinator {
             })
             .await?;
         decls.push(Box::new(l));
+        let t = tx.clone();
+        let p = session
+            .declare_subscriber(keys::progress_all(&cfg.cluster))
+            .callback(move |sample| {
+                if let Ok(ev) = serde_json::from_slice::<ProgressEvent>(&sample.payload().to_bytes()) {
+                    let _ = t.send(Msg::Progress(ev));
+                }
+            })
+            .await?;
+        decls.push(Box::new(p));
 
         let mut io = Vec::new();
         for i in 0..IO_THREADS {
@@ -379,6 +392,9 @@ impl Actor {
                             }
                         }
                     }
+                    Msg::Progress(ev) => {
+                        self.state.progress(&ev);
+                    }
                     Msg::Rpc(query) => self.rpc(query, now, &mut out),
                     Msg::Verified { req, query, result } => self.verified(req, query, result, &mut out),
                 }
@@ -443,7 +459,7 @@ impl Actor {
                 Self::push(out, query, r)
             }
             method::SUBMIT => {
-                let r = parse_req::<SubmitRequest>(&query).and_then(|req| plan_job(&req.spec_toml)).and_then(|p| self.state.submit(p));
+                let r = parse_req::<SubmitRequest>(&query).and_then(|req| plan_job(&req)).and_then(|p| self.state.submit(p));
                 if let Ok(s) = &r {
                     eprintln!("vega-coordinator: job {} submitted: {} frames in {} shards", s.job_id, s.n_frames, s.n_shards);
                 }

@@ -416,6 +416,22 @@ impl State {
         }
     }
 
+    /// Records a progress publication of a live lease (informational: renewals carry the same numbers
+    /// reliably, this only makes status fresher). Events of unknown or stale leases are ignored; the lease
+    /// deadline is not extended. Not durable.
+    pub fn progress(&mut self, ev: &ProgressEvent) -> bool {
+        match self.leases.get(&ev.lease_id) {
+            Some(l) if l.job == ev.job_id && l.shard == ev.shard => {
+                if let Some(live) = self.jobs.get_mut(&ev.job_id).and_then(|j| j.live.get_mut(ev.shard as usize)) {
+                    *live = Live { frames_done: ev.frames_done, rejects: ev.rejects, frames_per_s: ev.frames_per_s };
+                    return true;
+                }
+                false
+            }
+            _ => false,
+        }
+    }
+
     /// Returns expired leases to the queue. Returns how many expired.
     pub fn expire(&mut self, now_ms: u64) -> usize {
         let ids: Vec<u64> = self.leases.iter().filter(|(_, l)| l.deadline_ms <= now_ms).map(|(id, _)| *id).collect();

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use vega_coordinator::net::NetConfig;
 use vega_coordinator::protocol::*;
 use vega_coordinator::{Coordinator, CoordinatorConfig, CoordinatorError, PullOutcome};
-use vega_proto::spec::{JobSpec, ShardPlan};
+use vega_proto::spec::JobSpec;
 
 fn coord_cfg(ep: &str, dir: &Path, lease_ms: u64, max_attempts: u32) -> CoordinatorConfig {
     let mut net = NetConfig::router(ep);
@@ -267,51 +267,40 @@ async fn priorities_cancel_and_shared_output() {
     coord.stop().await.unwrap();
 }
 
-#[test]
-fn lease_wire_types_match_the_coordinators() {
-    let g = LeaseReply {
-        grant: Some(LeaseGrant {
-            lease_id: 3,
-            job_id: 4,
-            shard: ShardPlan { index: 1, frame_start: 4, frame_end: 8 },
-            attempt: 2,
-            spec_toml: "seed = 1".into(),
-            lease_ms: 900,
-            output: Some("/x".into()),
-        }),
-        retry_after_ms: 0,
-    };
-    let r = RpcReply::Ok(g.clone());
-    let w: lease::wire::RpcReply<lease::wire::LeaseReply> = serde_json::from_slice(&serde_json::to_vec(&r).unwrap()).unwrap();
-    let lease::wire::RpcReply::Ok(w) = w else { panic!() };
-    assert_eq!(serde_json::to_value(&w).unwrap(), serde_json::to_value(&g).unwrap());
-    let c = lease::wire::CompleteRequest {
-        worker: "w".into(),
-        lease_id: 1,
-        job_id: 2,
-        shard: 3,
-        digest_hex: "ab".into(),
-        bytes: 9,
-        n_frames: 2,
-        n_rejects: 1,
-        rejects_by_reason: [("x".to_string(), 1)].into_iter().collect(),
-        shared_path: None,
-    };
-    let back: CompleteRequest = serde_json::from_slice(&serde_json::to_vec(&c).unwrap()).unwrap();
-    assert_eq!(serde_json::to_value(&back).unwrap(), serde_json::to_value(&c).unwrap());
-    for o in [CompleteOutcome::Accepted, CompleteOutcome::Duplicate { digest_match: false }, CompleteOutcome::Ignored] {
-        let w: lease::wire::CompleteOutcome = serde_json::from_value(serde_json::to_value(&o).unwrap()).unwrap();
-        assert_eq!(serde_json::to_value(&w).unwrap(), serde_json::to_value(&o).unwrap());
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn submit_to_writes_in_place_and_progress_publications_refresh_status() {
+    let dir = tmpdir("submit-to");
+    let ep = free_endpoint();
+    // A long lease: renewals (every 20 s) cannot be what refreshes the status below.
+    let coord = Coordinator::start(coord_cfg(&ep, &dir.join("state"), 60_000, 3)).await.unwrap();
+    let c = client(&ep).await;
+    let shared = dir.join("out");
+    std::fs::create_dir_all(&shared).unwrap();
+    let spec = spec_toml(12, 12, 5);
+    let sub = c.submit_to(&spec, &shared).await.unwrap();
+    let st = c.status(Some(sub.job_id), false).await.unwrap();
+    assert_eq!(st.jobs[0].output.as_deref(), Some(shared.to_str().unwrap()));
+    assert!(!st.jobs[0].spec_toml.contains("output"), "the output override stays out of the spec");
+    let workers = spawn_workers(&ep, 1, FakeRunner::new(300, 16), &dir.join("work"));
+    let t0 = Instant::now();
+    loop {
+        let j = c.status(Some(sub.job_id), true).await.unwrap().jobs.remove(0);
+        assert!(j.state == JobState::Running, "the job ended before any progress was seen: {j:?}");
+        if j.shards_leased == 1 && j.frames_done > 0 {
+            assert!(j.shards[0].frames_done > 0 && j.frames_per_s > 0.0, "{j:?}");
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no progress publication reached the status: {j:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let u = lease::wire::UploadHeader { worker: "w".into(), lease_id: 1, job_id: 2, shard: 3, offset: 4, total_bytes: 5, chunk_blake3: "c".into() };
-    let f = lease::wire::encode_frame(&u, b"xy");
-    let (h, b): (UploadHeader, &[u8]) = decode_frame(&f).unwrap();
-    assert_eq!((h.offset, b), (4, &b"xy"[..]));
-    assert_eq!(lease::wire::upload("t", 2, 3), keys::upload("t", 2, 3));
-    assert_eq!(lease::wire::rpc("t", "renew"), keys::rpc("t", method::RENEW));
-    let rn = lease::wire::RenewRequest { worker: "w".into(), lease_id: 1, job_id: 2, shard: 3, frames_done: 4, rejects: 5, frames_total: 6, frames_per_s: 1.5 };
-    let back: RenewRequest = serde_json::from_slice(&serde_json::to_vec(&rn).unwrap()).unwrap();
-    assert_eq!(back.frames_per_s, 1.5);
-    let f = lease::wire::FailRequest { worker: "w".into(), lease_id: 1, job_id: 2, shard: 3, error: "e".into() };
-    let _: FailRequest = serde_json::from_slice(&serde_json::to_vec(&f).unwrap()).unwrap();
+    let j = wait_terminal(&c, sub.job_id, Duration::from_secs(60)).await;
+    check_digests(&j, &spec, 16);
+    assert!(shared.join("shard-00000.mcap").exists(), "written straight into the output directory");
+    assert!(!dir.join("state/shards").join(format!("job-{}", sub.job_id)).exists(), "nothing was uploaded");
+    let names: Vec<String> = std::fs::read_dir(&shared).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(names, ["shard-00000.mcap"], "no temporary folder is left behind");
+    workers.stop().await;
+    c.close().await;
+    coord.stop().await.unwrap();
 }

@@ -16,6 +16,7 @@ use std::borrow::Cow;
 
 pub mod keys;
 pub mod spec;
+pub mod wire;
 
 /// The generated `vega.*` messages (see `proto/vega/shard.proto` for field documentation).
 #[allow(clippy::all, missing_docs)]

@@ -11,9 +11,7 @@ use vega_shard::{Bench, ModalityRecord, Prediction, StraightParams};
 
 use crate::convert::{DecodedFrame, ImageMode, frame_dict};
 use crate::errors::{shard_err, value_err};
-
-/// Largest image side `image_size` may ask for.
-const MAX_IMAGE_SIDE: u32 = 16_384;
+use crate::tuples::{TupleSpec, build_many, check_image_size, decode_image, modality_id, to_planar, tuples_dict};
 
 /// An open VEGA-Bench (the Rust `vega_shard::Bench`): one shard file or every `shard-*.mcap` of a
 /// directory. Thread-safe; not picklable (open one per process).
@@ -22,50 +20,9 @@ pub struct PyBench {
     inner: Bench,
 }
 
-fn modality_id(m: ModalityRecord) -> u8 {
-    match m {
-        ModalityRecord::Text => 0,
-        ModalityRecord::Box => 1,
-        ModalityRecord::Waypoint => 2,
-    }
-}
-
 fn parse_modality(s: &str) -> PyResult<ModalityRecord> {
     ModalityRecord::parse(s)
         .ok_or_else(|| value_err(format!("unknown modality {s:?} (expected \"text\", \"box\" or \"wp\")")))
-}
-
-/// `(pixels, height, width)` of the frame's JPEG, resized to `size = (height, width)` when given.
-fn decode_image(
-    record: &vega_shard::FrameRecord,
-    size: Option<(u32, u32)>,
-) -> Result<(Vec<u8>, usize, usize), vega_shard::ShardError> {
-    let px = record.decode_rgb()?;
-    let (w, h) = (record.width, record.height);
-    match size {
-        Some((nh, nw)) if (nh, nw) != (h, w) => {
-            let img = image::RgbImage::from_raw(w, h, px).ok_or_else(|| vega_shard::ShardError::Image {
-                frame_id: record.frame_id,
-                why: "decoded pixels do not fill the frame".into(),
-            })?;
-            let out = image::imageops::resize(&img, nw, nh, image::imageops::FilterType::Triangle);
-            Ok((out.into_raw(), nh as usize, nw as usize))
-        }
-        _ => Ok((px, h as usize, w as usize)),
-    }
-}
-
-/// Interleaved RGB (H×W×3) → planar (3×H×W).
-fn to_planar(px: &[u8], n_pixels: usize) -> Vec<u8> {
-    let mut out = vec![0u8; 3 * n_pixels];
-    let (r, rest) = out.split_at_mut(n_pixels);
-    let (g, b) = rest.split_at_mut(n_pixels);
-    for (i, p) in px.chunks_exact(3).enumerate() {
-        r[i] = p[0];
-        g[i] = p[1];
-        b[i] = p[2];
-    }
-    out
 }
 
 impl PyBench {
@@ -120,16 +77,12 @@ impl PyBench {
         chw: bool,
     ) -> PyResult<Option<Bound<'py, PyDict>>> {
         let mode = ImageMode::parse(image)?;
-        if let Some((h, w)) = image_size
-            && (h == 0 || w == 0 || h > MAX_IMAGE_SIDE || w > MAX_IMAGE_SIDE)
-        {
-            return Err(value_err(format!("image_size must be (height, width) in 1..={MAX_IMAGE_SIDE}, got ({h}, {w})")));
-        }
+        check_image_size(image_size)?;
         let bench = &self.inner;
         let decoded = py.detach(|| -> Result<Option<DecodedFrame>, vega_shard::ShardError> {
             let Some(record) = bench.read_frame(frame_id)? else { return Ok(None) };
             let rgb = match mode {
-                ImageMode::Rgb => Some(decode_image(&record, image_size)?),
+                ImageMode::Rgb => Some(decode_image(&mut fast_image_resize::Resizer::new(), &record, image_size)?),
                 _ => None,
             };
             let rgb = if chw { rgb.map(|(px, h, w)| (to_planar(&px, h * w), h, w)) } else { rgb };
@@ -170,6 +123,48 @@ impl PyBench {
             })
             .map_err(|e| shard_err(py, e, Some(self.inner.path())))?;
         Ok((f.into_pyarray(py), g.into_pyarray(py), m.into_pyarray(py)))
+    }
+
+    /// The training tuples of whole frames, one dict per id of `frame_ids` (`None` for a frame the bench
+    /// does not hold): `image` (3, H, W) uint8 (decoded once, resized to `image_size` when given, or
+    /// `None` when `image` is false), and for the K (goal, modality) items of the frame, in the order of
+    /// `items()`: `goal_index` (K,) int64, `modality` (K,) int64, `text` (K strings, "" unless a text
+    /// item), `box` (K, 4) float32 in pixels of `image` (zeros unless a box item), `waypoint` (K, 2) float32
+    /// (zeros unless a wp item), `goal_position` (K, 2), `trajectory` (K, T, 2) float32 (every
+    /// `traj_stride`-th path point, padded to the longest with the last point), `trajectory_len` (K,)
+    /// int64, `esdf` ((nx, ny) float32 or `None`), and `frame_id`, `width`, `height` (stored size).
+    /// Frames are read in order, then decoded on up to `threads` threads, all without the GIL.
+    #[pyo3(signature = (frame_ids, modalities, image_size = None, traj_stride = 1, esdf = false, threads = 1, image = true))]
+    #[allow(clippy::too_many_arguments)]
+    fn frame_tuples<'py>(
+        &self,
+        py: Python<'py>,
+        frame_ids: Vec<u64>,
+        modalities: Vec<String>,
+        image_size: Option<(u32, u32)>,
+        traj_stride: usize,
+        esdf: bool,
+        threads: usize,
+        image: bool,
+    ) -> PyResult<Bound<'py, PyList>> {
+        check_image_size(image_size)?;
+        if traj_stride == 0 {
+            return Err(value_err("traj_stride must be >= 1, got 0"));
+        }
+        let modalities: Vec<ModalityRecord> = modalities.iter().map(|s| parse_modality(s)).collect::<PyResult<_>>()?;
+        let spec = TupleSpec { modalities, image_size, traj_stride, image, esdf };
+        let bench = &self.inner;
+        let built = py
+            .detach(|| build_many(bench, &frame_ids, &spec, threads))
+            .map_err(|(id, e)| shard_err(py, e, Some(self.context(id))))?;
+        let out = PyList::empty(py);
+        for t in built {
+            match t {
+                Some(t) => out.append(tuples_dict(py, t)?)?,
+                None => out.append(py.None())?,
+            }
+        }
+        Ok(out)
     }
 
     /// One dict per shard: path, shard_index, frame_start, frame_end (exclusive), n_frames, n_rejects,
@@ -329,23 +324,4 @@ pub fn evaluate_jsonl(py: Python<'_>, bench: &PyBench, path: PathBuf) -> PyResul
 pub fn read_predictions_jsonl(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyList>> {
     let preds = py.detach(|| vega_shard::read_predictions_jsonl(&path)).map_err(|e| shard_err(py, e, Some(&path)))?;
     predictions_list(py, preds)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn planar_layout_puts_each_channel_in_its_own_plane() {
-        // Two pixels: (1, 2, 3) and (4, 5, 6).
-        assert_eq!(to_planar(&[1, 2, 3, 4, 5, 6], 2), vec![1, 4, 2, 5, 3, 6]);
-        assert!(to_planar(&[], 0).is_empty());
-    }
-
-    #[test]
-    fn modality_ids_follow_the_paper_order() {
-        let ids: Vec<u8> = ModalityRecord::ALL.iter().map(|&m| modality_id(m)).collect();
-        assert_eq!(ids, [0, 1, 2]);
-        assert_eq!(ModalityRecord::ALL.map(|m| m.as_str()), ["text", "box", "wp"]);
-    }
 }

@@ -16,7 +16,7 @@ try:
     import torch
     from torch.utils.data import DataLoader
 
-    from vega_bench.torch import VegaDataset, collate
+    from vega_bench.torch import FrameGroupedSampler, VegaDataset, collate
 except ImportError as e:  # torch is optional outside CI
     torch = None  # type: ignore[assignment]
     _IMPORT_ERROR = e
@@ -128,3 +128,177 @@ def test_collate_pads_trajectories_of_different_lengths() -> None:
     assert out["trajectory"].shape == (2, 5, 2)
     assert out["trajectory_mask"].tolist() == [[True] * 3 + [False] * 2, [True] * 5]
     assert out["text"] == ["a", "b"] and out["modality"].tolist() == [0, 2]
+
+
+def _assert_items_equal(a, b) -> None:
+    assert list(a) == list(b)
+    for k in a:
+        if isinstance(a[k], torch.Tensor):
+            assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
+        else:
+            assert a[k] == b[k], k
+
+
+@pytest.mark.parametrize("opts", [{}, {"image_size": (60, 80), "traj_stride": 7, "include_esdf": True,
+                                       "image_dtype": torch.float32, "modalities": ("box", "wp")}])
+def test_cache_read_ahead_and_batches_agree(shard_dir: Path, opts) -> None:
+    """Items are the same however they are reached: in order with read-ahead on two threads, backwards
+    through a one-frame cache (every frame evicted and decoded again), or gathered as a batch."""
+    plain = VegaDataset(shard_dir, decode_threads=1, read_ahead=0, **opts)
+    ahead = VegaDataset(shard_dir, decode_threads=2, read_ahead=2, **opts)
+    tiny = VegaDataset(shard_dir, cache_frames=1, read_ahead=0, **opts)
+    n = len(plain)
+    ref = [plain[i] for i in range(n)]
+    for i in range(n):
+        _assert_items_equal(ahead[i], ref[i])
+    for i in reversed(range(n)):
+        _assert_items_equal(tiny[i], ref[i])
+    assert len(tiny._cache) == 1
+    idx = [n - 1, 0, 3, 3, n // 2, 1]
+    batched = collate(VegaDataset(shard_dir, **opts).__getitems__(idx))
+    one_by_one = collate([ref[i] for i in idx])
+    assert sorted(batched) == sorted(one_by_one)
+    for k, v in one_by_one.items():
+        if isinstance(v, torch.Tensor):
+            assert v.dtype == batched[k].dtype and torch.equal(v, batched[k]), k
+        else:
+            assert v == batched[k], k
+    # Another collate_fn gets the items themselves.
+    lazy = VegaDataset(shard_dir, **opts).__getitems__(idx)
+    assert len(lazy) == len(idx)
+    for j, i in enumerate(idx):
+        _assert_items_equal(lazy[j], ref[i])
+
+
+def test_default_collate_and_transform(shard_dir: Path) -> None:
+    ds = VegaDataset(shard_dir, image_size=(48, 64))
+    batch = next(iter(DataLoader(ds, batch_size=5)))  # torch's default_collate
+    ref = collate([ds[i] for i in range(5)])
+    for k in ("image", "modality", "box", "waypoint", "trajectory", "goal_position", "frame_id", "goal_index"):
+        assert torch.equal(batch[k], ref[k]), k
+    assert batch["text"] == ref["text"] and batch["modality_name"] == ref["modality_name"]
+    tr = VegaDataset(shard_dir, image_size=(48, 64), transform=lambda it: {"t": it["trajectory"][-1]})
+    out = next(iter(DataLoader(tr, batch_size=4)))
+    assert torch.equal(out["t"], ref["trajectory"][:4, -1])
+
+
+def test_frame_tuples_rows_are_the_items(shard_dir: Path) -> None:
+    ds = VegaDataset(shard_dir, traj_stride=3, include_esdf=True)
+    fid = ds.frame_ids[1]
+    ft = ds.frame_tuples(fid)
+    rows = ds.frame_items(fid)
+    assert len(rows) > 0 and ft["modality"].shape == (len(rows),) and ft["frame_id"] == fid
+    assert ft["image"].shape[0] == 3 and ft["trajectory_mask"].all()
+    for k, i in enumerate(rows):
+        it = ds[i]
+        assert ds.item_key(i)[0] == fid
+        assert torch.equal(it["image"], ft["image"]) and torch.equal(it["esdf"], ft["esdf"])
+        for key in ("modality", "box", "waypoint", "goal_position", "goal_index"):
+            assert torch.equal(it[key], ft[key][k]), key
+        assert torch.equal(it["trajectory"], ft["trajectory"][k])
+        assert it["text"] == ft["text"][k] and it["modality_name"] == ft["modality_name"][k]
+    assert ds.frame_items(10**9) == range(0)
+    with pytest.raises(KeyError):
+        ds.frame_tuples(10**9)
+
+
+def test_frame_grouped_sampler(shard_dir: Path) -> None:
+    ds = VegaDataset(shard_dir)
+    s = FrameGroupedSampler(ds, seed=3)
+    order = list(s)
+    assert len(s) == len(ds) and sorted(order) == list(range(len(ds)))
+    # Each frame's items are consecutive: the frame id changes n_frames - 1 times.
+    fids = [ds.item_key(i)[0] for i in order]
+    assert sum(a != b for a, b in zip(fids, fids[1:])) == ds.n_frames - 1
+    assert list(FrameGroupedSampler(ds, seed=3)) == order  # seeded
+    s.set_epoch(1)
+    assert list(s) != order and sorted(s) == list(range(len(ds)))
+    assert list(FrameGroupedSampler(ds, shuffle=False)) == list(range(len(ds)))
+    # Runs of frames: every run of 2 consecutive frames is yielded together.
+    assert ds.frames_per_chunk >= 1
+    blocks = list(FrameGroupedSampler(ds, seed=3, block_frames=2))
+    assert sorted(blocks) == list(range(len(ds)))
+    pos = {f: p for p, f in enumerate(ds.frame_ids)}
+    runs = [pos[ds.item_key(i)[0]] // 2 for i in blocks]
+    assert sum(a != b for a, b in zip(runs, runs[1:])) == (ds.n_frames + 1) // 2 - 1
+    with pytest.raises(ValueError):
+        FrameGroupedSampler(ds, block_frames=0)
+    loader = DataLoader(ds, batch_size=8, sampler=FrameGroupedSampler(ds, seed=3), collate_fn=collate)
+    got = [k for b in loader for k in zip(b["frame_id"].tolist(), b["goal_index"].tolist(), b["modality_name"])]
+    assert got == [ds.item_key(i) for i in order]
+
+
+def test_images_match_pillow(shard_dir: Path) -> None:
+    """The Rust decoder and resize agree with Pillow (libjpeg-turbo, BILINEAR) within JPEG tolerance."""
+    try:
+        import io
+
+        from PIL import Image
+    except ImportError as e:
+        skip_or_fail(f"Pillow is not installed ({e}); pip install pillow")
+    bench = vega_bench.open(shard_dir)
+    for size in [None, (240, 320), (120, 160), (100, 100)]:
+        ds = VegaDataset(shard_dir, image_size=size)
+        for fid in ds.frame_ids[:2]:
+            img = Image.open(io.BytesIO(bench.frame(fid, image="jpeg").jpeg)).convert("RGB")
+            if size is not None:
+                img = img.resize((size[1], size[0]), Image.BILINEAR)
+            ref = torch.from_numpy(np.array(img)).permute(2, 0, 1).int()
+            ours = ds.frame_tuples(fid)["image"]
+            assert ours.shape == ref.shape and ours.dtype == torch.uint8
+            d = (ours.int() - ref).abs()
+            assert d.float().mean() < 1.0 and d.max() <= 8, (size, float(d.float().mean()), int(d.max()))
+
+
+def test_dataset_errors_are_python_exceptions(shard_dir: Path, shard_files, tmp_path: Path) -> None:
+    native = vega_bench.open(shard_dir)._native
+    fid = native.frame_ids()[0]
+    with pytest.raises(ValueError):
+        native.frame_tuples([fid], ["wp"], (0, 10))
+    with pytest.raises(ValueError):
+        native.frame_tuples([fid], ["wp"], None, 0)
+    with pytest.raises(ValueError, match="modality"):
+        native.frame_tuples([fid], ["image"])
+    assert native.frame_tuples([10**9], ["wp"]) == [None]
+    with pytest.raises(ValueError):
+        VegaDataset(shard_dir, decode_threads=0)
+    with pytest.raises(ValueError):
+        VegaDataset(shard_dir, read_ahead=-1)
+    # A damaged shard: opening it, listing its items or decoding a batch raises VegaError naming the file.
+    from conftest import copy_shard
+
+    p = copy_shard(shard_files[0], tmp_path)
+    data = bytearray(p.read_bytes())
+    for i in range(len(data) // 3, len(data) // 3 + 64):
+        data[i] ^= 0xFF
+    p.write_bytes(bytes(data))
+    with pytest.raises(vega_bench.VegaError) as ei:
+        ds = VegaDataset(p)
+        for _ in DataLoader(ds, batch_size=len(ds), collate_fn=collate):
+            pass
+    assert str(p) in str(ei.value)
+
+
+def test_unique_images_batches(shard_dir: Path) -> None:
+    import functools
+
+    ds = VegaDataset(shard_dir, image_size=(48, 64), include_esdf=True)
+    n = len(ds)
+    idx = [n - 1, 0, 1, n - 2, 2]
+    full = collate(ds.__getitems__(idx))
+    uniq = collate(ds.__getitems__(idx), unique_images=True)
+    from_list = collate([ds[i] for i in idx], unique_images=True)
+    n_frames = len({ds.item_key(i)[0] for i in idx})
+    assert uniq["image"].shape == (n_frames, 3, 48, 64) and uniq["image_index"].dtype == torch.int64
+    assert torch.equal(uniq["image"][uniq["image_index"]], full["image"])
+    assert torch.equal(uniq["esdf"][uniq["image_index"]], full["esdf"])
+    assert sorted(uniq) == sorted(from_list) == sorted(list(full) + ["image_index"])
+    for k, v in uniq.items():
+        if isinstance(v, torch.Tensor):
+            assert torch.equal(v, from_list[k]), k
+            if k not in ("image", "image_index", "esdf"):
+                assert torch.equal(v, full[k]), k
+        else:
+            assert v == from_list[k] == full[k], k
+    loader = DataLoader(ds, batch_size=7, collate_fn=functools.partial(collate, unique_images=True), num_workers=0)
+    assert sum(b["image_index"].shape[0] for b in loader) == n

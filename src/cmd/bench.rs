@@ -57,9 +57,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Which::Cluster(a) => super::cluster::run_bench_cluster(a),
         Which::Handoff { json, frames } => {
             let params = vega_shm::HandoffBenchParams { frames, ..Default::default() };
-            let report = vega_shm::bench_handoff(&params)?;
+            // iceoryx2 against a Zenoh put + ack on loopback and an in-process copy, and the ratio to the
+            // planning time of the same frame (3 frames planned).
+            let report = vega_worker::split::bench_handoff_comparison(&params, 3)?;
             if json {
-                outln!("{}", report.to_json());
+                outln!("{}", report.to_json()?);
             } else {
                 outln!("{report:#?}");
             }

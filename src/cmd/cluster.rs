@@ -205,14 +205,18 @@ pub fn run_cancel(args: CancelArgs) -> anyhow::Result<()> {
 
 #[derive(clap::Args, Debug)]
 pub struct StatusArgs {
-    /// One job (default: all).
+    /// One job (default: all). With a job, leased shards get a row each.
     pub job: Option<u64>,
-    /// Redraw until the job(s) finish.
+    /// Redraw until the job(s) end: progress bars on a terminal, one line per change otherwise. Exits 0
+    /// when every watched job is done, non-zero when one failed or was cancelled.
     #[arg(long)]
     pub watch: bool,
-    /// Print the coordinator's status reply as JSON.
+    /// Print the coordinator's status reply as JSON (with `--watch`: one JSON line per update).
     #[arg(long)]
     pub json: bool,
+    /// A row for every shard (not only the leased ones).
+    #[arg(long)]
+    pub shards: bool,
     /// Redraw interval in seconds for `--watch`.
     #[arg(long, default_value_t = 1.0)]
     pub interval: f64,
@@ -233,15 +237,66 @@ fn fmt_eta(secs: f64) -> String {
     format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
 }
 
-/// Human-readable status.
-pub fn render_status(st: &StatusReply) -> String {
+/// Seconds left at `rate` frames/s (NaN when unknown).
+fn eta_s(j: &JobStatus, rate: f64) -> f64 {
+    if rate > 0.0 { j.frames_total.saturating_sub(j.frames_done) as f64 / rate } else { f64::NAN }
+}
+
+fn rejects_line(j: &JobStatus) -> String {
+    j.rejects_by_reason.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+}
+
+/// One line per job: state, progress, rate, ETA, shard counts, rejects.
+fn job_line(j: &JobStatus, rate: f64) -> String {
+    let frac = if j.frames_total > 0 { j.frames_done as f64 / j.frames_total as f64 } else { 1.0 };
+    format!(
+        "job {} [{}] {:5.1}%  {}/{} frames  {:.2} frames/s  ETA {}  shards {} done {} leased {} pending {} failed of {}  rejects {}",
+        j.id,
+        j.state.as_str(),
+        100.0 * frac,
+        j.frames_done,
+        j.frames_total,
+        rate,
+        if j.state == JobState::Running { fmt_eta(eta_s(j, rate)) } else { "-".into() },
+        j.shards_done,
+        j.shards_leased,
+        j.shards_pending,
+        j.shards_failed,
+        j.n_shards,
+        j.rejects
+    )
+}
+
+fn shard_row(s: &vega_coordinator::protocol::ShardStatus) -> String {
+    let n = (s.frame_end - s.frame_start).max(1);
+    let mut row = format!(
+        "    shard {:5} {:9} {} {:3}/{:<3} frames {:.2} f/s attempt {}",
+        s.index,
+        s.state.as_str(),
+        bar(s.frames_done as f64 / n as f64, 20),
+        s.frames_done,
+        n,
+        s.frames_per_s,
+        s.attempts
+    );
+    if let Some(w) = s.worker.as_deref().filter(|_| s.state == ShardState::Leased) {
+        row.push_str(&format!(" on {w}"));
+    }
+    if let Some(e) = s.last_error.as_deref().filter(|_| s.state == ShardState::Failed) {
+        row.push_str(&format!(": {e}"));
+    }
+    row
+}
+
+/// Human-readable status: workers, then per job its progress, shard counts, rejects by reason, the rows of
+/// leased shards (every shard with `all_shards`) and the error of each failed shard.
+pub fn render_status(st: &StatusReply, all_shards: bool) -> String {
     use std::fmt::Write;
     let mut o = String::new();
     let alive = st.workers.iter().filter(|w| w.alive).count();
     let _ = writeln!(o, "workers: {alive} alive, {} known; lease {} ms", st.workers.len(), st.lease_ms);
     for j in &st.jobs {
         let frac = if j.frames_total > 0 { j.frames_done as f64 / j.frames_total as f64 } else { 1.0 };
-        let eta = if j.frames_per_s > 0.0 { (j.frames_total - j.frames_done.min(j.frames_total)) as f64 / j.frames_per_s } else { f64::NAN };
         let _ = writeln!(
             o,
             "job {} [{}] prio {} {} seed {}: {} {:5.1}%  {}/{} frames  {:.2} frames/s  ETA {}",
@@ -255,7 +310,7 @@ pub fn render_status(st: &StatusReply) -> String {
             j.frames_done,
             j.frames_total,
             j.frames_per_s,
-            if j.state == JobState::Running { fmt_eta(eta) } else { "-".into() },
+            if j.state == JobState::Running { fmt_eta(eta_s(j, j.frames_per_s)) } else { "-".into() },
         );
         let _ = writeln!(
             o,
@@ -263,22 +318,10 @@ pub fn render_status(st: &StatusReply) -> String {
             j.shards_done, j.shards_leased, j.shards_pending, j.shards_failed, j.n_shards, j.frames_kept, j.rejects
         );
         if !j.rejects_by_reason.is_empty() {
-            let r: Vec<String> = j.rejects_by_reason.iter().map(|(k, v)| format!("{k} {v}")).collect();
-            let _ = writeln!(o, "  rejects by reason: {}", r.join(", "));
+            let _ = writeln!(o, "  rejects by reason: {}", rejects_line(j));
         }
-        for s in j.shards.iter().filter(|s| s.state == ShardState::Leased) {
-            let n = (s.frame_end - s.frame_start).max(1);
-            let _ = writeln!(
-                o,
-                "    shard {:5} {} {:3}/{:<3} frames {:.2} f/s attempt {} on {}",
-                s.index,
-                bar(s.frames_done as f64 / n as f64, 20),
-                s.frames_done,
-                n,
-                s.frames_per_s,
-                s.attempts,
-                s.worker.as_deref().unwrap_or("?")
-            );
+        for s in j.shards.iter().filter(|s| all_shards || s.state == ShardState::Leased) {
+            let _ = writeln!(o, "{}", shard_row(s));
         }
         for (i, e) in &j.failed {
             let _ = writeln!(o, "  FAILED shard {i}: {e}");
@@ -287,27 +330,189 @@ pub fn render_status(st: &StatusReply) -> String {
     o
 }
 
+/// Frames/s of each job measured by the watcher between status replies (the coordinator's own figure, the
+/// sum of the leased shards' rates, drops to zero between leases).
+#[derive(Default)]
+struct Rates {
+    first: BTreeMap<u64, (Instant, u64)>,
+}
+
+impl Rates {
+    fn rate(&mut self, j: &JobStatus, now: Instant) -> f64 {
+        let (t0, f0) = *self.first.entry(j.id).or_insert((now, j.frames_done));
+        let dt = now.duration_since(t0).as_secs_f64();
+        if dt >= 2.0 && j.frames_done > f0 { (j.frames_done - f0) as f64 / dt } else { j.frames_per_s }
+    }
+}
+
+/// The end of a watch: every job done is success; a failed or cancelled one is an error naming it.
+fn watch_verdict(st: &StatusReply) -> anyhow::Result<()> {
+    let mut bad = Vec::new();
+    for j in &st.jobs {
+        match j.state {
+            JobState::Done | JobState::Running => {}
+            JobState::Failed => {
+                let errs: Vec<String> = j.failed.iter().map(|(i, e)| format!("shard {i}: {e}")).collect();
+                bad.push(format!("job {} failed ({})", j.id, errs.join("; ")));
+            }
+            JobState::Cancelled => bad.push(format!("job {} was cancelled", j.id)),
+        }
+    }
+    if bad.is_empty() { Ok(()) } else { bail!("{}", bad.join("\n")) }
+}
+
+/// `--watch` on a terminal: one indicatif bar per job, and one per leased shard with a job or `--shards`.
+struct WatchBars {
+    multi: indicatif::MultiProgress,
+    jobs: BTreeMap<u64, ProgressBar>,
+    shards: BTreeMap<(u64, u32), ProgressBar>,
+    workers: ProgressBar,
+}
+
+impl WatchBars {
+    fn new() -> Self {
+        let multi = indicatif::MultiProgress::new();
+        let workers = multi.add(ProgressBar::new_spinner());
+        workers.set_style(ProgressStyle::with_template("{spinner} {msg}").unwrap_or_else(|_| ProgressStyle::default_spinner()));
+        WatchBars { multi, jobs: BTreeMap::new(), shards: BTreeMap::new(), workers }
+    }
+
+    fn update(&mut self, st: &StatusReply, rates: &mut Rates, per_shard: bool, now: Instant) {
+        let alive = st.workers.iter().filter(|w| w.alive).count();
+        self.workers.set_message(format!("workers: {alive} alive, {} known", st.workers.len()));
+        self.workers.tick();
+        let job_style = ProgressStyle::with_template("job {prefix} {bar:40} {pos}/{len} frames  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar());
+        let shard_style = ProgressStyle::with_template("  shard {prefix} {bar:20} {pos}/{len}  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar());
+        let mut live = std::collections::BTreeSet::new();
+        for j in &st.jobs {
+            let rate = rates.rate(j, now);
+            let pb = self.jobs.entry(j.id).or_insert_with(|| {
+                let pb = self.multi.add(ProgressBar::new(j.frames_total));
+                pb.set_style(job_style.clone());
+                pb.set_prefix(j.id.to_string());
+                pb
+            });
+            pb.set_length(j.frames_total);
+            pb.set_position(j.frames_done.min(j.frames_total));
+            let mut msg = format!(
+                "[{}] {rate:.2} frames/s  ETA {}  shards {}/{} ({} leased, {} failed)  rejects {}",
+                j.state.as_str(),
+                if j.state == JobState::Running { fmt_eta(eta_s(j, rate)) } else { "-".into() },
+                j.shards_done,
+                j.n_shards,
+                j.shards_leased,
+                j.shards_failed,
+                j.rejects
+            );
+            if !j.rejects_by_reason.is_empty() {
+                msg.push_str(&format!(" ({})", rejects_line(j)));
+            }
+            for (i, e) in &j.failed {
+                msg.push_str(&format!("  FAILED shard {i}: {e}"));
+            }
+            pb.set_message(msg);
+            if !per_shard {
+                continue;
+            }
+            for s in j.shards.iter().filter(|s| s.state == ShardState::Leased) {
+                live.insert((j.id, s.index));
+                let n = s.frame_end - s.frame_start;
+                let sb = self.shards.entry((j.id, s.index)).or_insert_with(|| {
+                    let sb = self.multi.insert_after(pb, ProgressBar::new(n));
+                    sb.set_style(shard_style.clone());
+                    sb.set_prefix(s.index.to_string());
+                    sb
+                });
+                sb.set_position(s.frames_done.min(n));
+                sb.set_message(format!("{:.2} f/s  attempt {}  on {}", s.frames_per_s, s.attempts, s.worker.as_deref().unwrap_or("?")));
+            }
+        }
+        let gone: Vec<(u64, u32)> = self.shards.keys().filter(|k| !live.contains(k)).copied().collect();
+        for k in gone {
+            if let Some(sb) = self.shards.remove(&k) {
+                sb.finish_and_clear();
+                self.multi.remove(&sb);
+            }
+        }
+    }
+
+    fn finish(self) {
+        for (_, sb) in self.shards {
+            sb.finish_and_clear();
+        }
+        for (_, pb) in self.jobs {
+            pb.abandon();
+        }
+        self.workers.finish_and_clear();
+    }
+}
+
 pub fn run_status(args: StatusArgs) -> anyhow::Result<()> {
+    use std::io::IsTerminal;
+    let per_shard = args.shards || args.job.is_some();
     runtime()?.block_on(async move {
         let c = connect(&args.net).await?;
-        loop {
+        if !args.watch {
             let st = c.status(args.job, true).await?;
+            c.close().await;
             if args.json {
                 println!("{}", serde_json::to_string(&st)?);
             } else {
-                if args.watch {
-                    print!("\x1b[2J\x1b[H");
+                print!("{}", render_status(&st, args.shards));
+            }
+            return Ok(());
+        }
+        let interval = Duration::from_secs_f64(args.interval.max(0.05));
+        let mut bars = (!args.json && std::io::stderr().is_terminal()).then(WatchBars::new);
+        let mut rates = Rates::default();
+        let mut last_lines: BTreeMap<u64, String> = BTreeMap::new();
+        let stop = stop_signal();
+        tokio::pin!(stop);
+        let end = loop {
+            let st = match c.status(args.job, per_shard).await {
+                Ok(st) => st,
+                Err(e) => {
+                    if let Some(b) = bars.take() {
+                        b.finish();
+                    }
+                    c.close().await;
+                    return Err(e).context("asking the coordinator for status");
                 }
-                print!("{}", render_status(&st));
+            };
+            let now = Instant::now();
+            if args.json {
+                println!("{}", serde_json::to_string(&st)?);
+            } else if let Some(b) = bars.as_mut() {
+                b.update(&st, &mut rates, per_shard, now);
+            } else {
+                // Not a terminal: one line per job whose line changed.
+                for j in &st.jobs {
+                    let line = job_line(j, rates.rate(j, now));
+                    if last_lines.get(&j.id) != Some(&line) {
+                        println!("{line}");
+                        last_lines.insert(j.id, line);
+                    }
+                }
             }
-            let all_done = st.jobs.iter().all(|j| j.state.is_terminal());
-            if !args.watch || all_done {
-                break;
+            if st.jobs.iter().all(|j| j.state.is_terminal()) {
+                break Some(st);
             }
-            tokio::time::sleep(Duration::from_secs_f64(args.interval.max(0.1))).await;
+            tokio::select! {
+                _ = tokio::time::sleep(interval) => {}
+                _ = &mut stop => break None,
+            }
+        };
+        if let Some(b) = bars.take() {
+            b.finish();
         }
         c.close().await;
-        Ok(())
+        let Some(st) = end else { bail!("interrupted") };
+        if !args.json {
+            print!("{}", render_status(&st, args.shards));
+        }
+        watch_verdict(&st)
     })
 }
 
@@ -370,11 +575,24 @@ pub fn run_pull(args: PullArgs) -> anyhow::Result<()> {
 // ---------------------------------------------------------------------------------------------------------
 // vega up
 
+/// How `vega up` lays out its worker processes.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum UpRoles {
+    /// N workers that each run the whole pipeline (`vega worker --role all`).
+    All,
+    /// One `--role perception` worker (it leases the shards) and N `--role planner` workers, meeting on a
+    /// shared-memory instance of their own.
+    Split,
+}
+
 #[derive(clap::Args, Debug)]
 pub struct UpArgs {
-    /// Worker processes.
+    /// Worker processes (planners with `--roles split`).
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
+    /// Worker layout: `split` (default) puts the iceoryx2 perception/planner seam into the run.
+    #[arg(long, value_enum, default_value_t = UpRoles::Split)]
+    pub roles: UpRoles,
     /// Frame source (overrides the config's `source`).
     #[arg(long)]
     pub source: Option<String>,
@@ -390,7 +608,8 @@ pub struct UpArgs {
     /// TOML job spec.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Output directory (shards, `job.json`; coordinator state in `OUT/.vega-coordinator/`).
+    /// Output directory (shards, `job.json`; worker logs in `OUT/logs/`; coordinator state in
+    /// `OUT/.vega-coordinator/`).
     #[arg(long)]
     pub out: PathBuf,
     /// Threads in total, split between the workers (default: all cores).
@@ -411,16 +630,21 @@ impl Children {
         self.0.iter_mut().map(|c| c.try_wait()).filter(|w| matches!(w, Ok(None))).count()
     }
 
-    /// SIGTERM, then SIGKILL after `grace`.
-    fn stop(&mut self, grace: Duration) {
+    /// SIGTERM to every child still running (they hand over a finished shard and leave).
+    fn terminate(&mut self) {
         for c in &mut self.0 {
             if matches!(c.try_wait(), Ok(None)) {
                 let _ = Command::new("kill").arg("-TERM").arg(c.id().to_string()).stderr(Stdio::null()).status();
             }
         }
+    }
+
+    /// SIGTERM, then SIGKILL after `grace`.
+    fn stop(&mut self, grace: Duration) {
+        self.terminate();
         let t0 = Instant::now();
         while self.alive() > 0 && t0.elapsed() < grace {
-            std::thread::sleep(Duration::from_millis(50));
+            std::thread::sleep(Duration::from_millis(20));
         }
         for c in &mut self.0 {
             if matches!(c.try_wait(), Ok(None)) {
@@ -442,8 +666,65 @@ fn free_loopback_endpoint() -> anyhow::Result<String> {
     Ok(format!("tcp/127.0.0.1:{}", l.local_addr()?.port()))
 }
 
+/// One worker process of `vega up`: its log name and its `vega` arguments.
+#[derive(Clone, Debug, PartialEq, Eq)]
+struct WorkerLaunch {
+    name: String,
+    args: Vec<String>,
+}
+
+/// The worker processes of `vega up` (the `vega worker` CLI contract: `--role all|perception|planner`,
+/// perception and planners of one host meeting on `--shm-instance NAME`, planners without `--connect`).
+fn worker_launches(roles: UpRoles, workers: usize, endpoint: &str, threads_each: usize, out: &Path, pid: u32) -> Vec<WorkerLaunch> {
+    let work = |name: &str| out.join(".vega-work").join(name).to_string_lossy().into_owned();
+    // `--role all` is `vega worker`'s default: left out, so all-role workers need nothing new.
+    let connected = |name: &str, role: Option<&str>| -> Vec<String> {
+        let mut a: Vec<String> = vec!["worker".into()];
+        if let Some(role) = role {
+            a.extend(["--role".into(), role.into()]);
+        }
+        a.extend(["--connect".into(), endpoint.into(), "--cluster".into(), "up".into()]);
+        a.extend(["--threads".into(), threads_each.to_string(), "--work-dir".into(), work(name)]);
+        a.extend(["--id".into(), format!("up-{name}-{pid}")]);
+        a
+    };
+    match roles {
+        UpRoles::All => (0..workers)
+            .map(|i| {
+                let name = format!("w{i}");
+                WorkerLaunch { args: connected(&name, None), name }
+            })
+            .collect(),
+        UpRoles::Split => {
+            let shm = format!("up-{pid}");
+            let mut p = connected("perception", Some("perception"));
+            p.extend(["--shm-instance".into(), shm.clone()]);
+            let mut v = vec![WorkerLaunch { name: "perception".into(), args: p }];
+            for i in 0..workers {
+                let name = format!("planner{i}");
+                let mut a: Vec<String> = vec!["worker".into(), "--role".into(), "planner".into(), "--shm-instance".into(), shm.clone()];
+                a.extend(["--threads".into(), threads_each.to_string(), "--work-dir".into(), work(&name)]);
+                a.extend(["--id".into(), format!("up-{name}-{pid}")]);
+                v.push(WorkerLaunch { name, args: a });
+            }
+            v
+        }
+    }
+}
+
+/// Where `vega up` spent its time (seconds since it started), written into `job.json`.
+#[derive(Clone, Copy, Debug, Default)]
+struct UpTiming {
+    /// The coordinator answers and the job is submitted.
+    submitted_s: f64,
+    /// The first frame was reported done.
+    first_frame_s: Option<f64>,
+    /// The job reached a terminal state.
+    finished_s: f64,
+}
+
 /// Writes `DIR/job.json` from a final status (same layout as `vega generate`'s, plus cluster fields).
-fn write_job_json(dir: &Path, spec: &JobSpec, j: &JobStatus, elapsed_s: f64, workers: usize) -> anyhow::Result<()> {
+fn write_job_json(dir: &Path, spec: &JobSpec, j: &JobStatus, elapsed_s: f64, workers: usize, timing: UpTiming) -> anyhow::Result<()> {
     let shards: Vec<serde_json::Value> = j
         .shards
         .iter()
@@ -478,6 +759,11 @@ fn write_job_json(dir: &Path, spec: &JobSpec, j: &JobStatus, elapsed_s: f64, wor
         "elapsed_s": elapsed_s,
         "frames_per_s": j.frames_total as f64 / elapsed_s.max(1e-9),
         "workers": workers,
+        "timing": {
+            "submitted_s": timing.submitted_s,
+            "first_frame_s": timing.first_frame_s,
+            "finished_s": timing.finished_s,
+        },
     });
     let path = dir.join("job.json");
     let tmp = dir.join(".job.json.tmp");
@@ -486,13 +772,41 @@ fn write_job_json(dir: &Path, spec: &JobSpec, j: &JobStatus, elapsed_s: f64, wor
     Ok(())
 }
 
+/// Resume: a previous `vega up` into the same OUT with the same spec left its job in the state directory;
+/// reuse it (finished shards stay finished). Other unfinished jobs there are cancelled. A new job's
+/// workers write straight into OUT (same host: no upload, no pull).
+async fn submit_or_resume(args: &UpArgs, c: &Client, spec: &JobSpec, out: &Path) -> anyhow::Result<vega_coordinator::protocol::SubmitReply> {
+    let toml = spec.to_toml_string();
+    let previous = c.status(None, false).await?.jobs;
+    let mut reuse = None;
+    for j in &previous {
+        if j.state == JobState::Running && j.spec_toml == toml && reuse.is_none() {
+            reuse = Some(j.clone());
+        } else if j.state == JobState::Running {
+            c.cancel(j.id).await?;
+        }
+    }
+    Ok(match reuse {
+        Some(j) => {
+            if !args.quiet {
+                eprintln!("vega up: resuming job {} ({} of {} shards already done)", j.id, j.shards_done, j.n_shards);
+            }
+            vega_coordinator::protocol::SubmitReply { job_id: j.id, n_shards: j.n_shards, n_frames: j.frames_total }
+        }
+        None => c.submit_to(&toml, out).await.context("submitting the job")?,
+    })
+}
+
 pub fn run_up(args: UpArgs) -> anyhow::Result<()> {
     if args.workers == 0 {
         bail!("--workers must be at least 1");
     }
+    let started = Instant::now();
     let spec = super::generate::job_spec(args.config.as_deref(), args.source.clone(), args.frames, args.seed, args.frames_per_shard)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let out = std::fs::canonicalize(&args.out)?;
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let total_threads = args.threads.unwrap_or(cores).max(1);
     let per_worker = (total_threads / args.workers).max(1);
@@ -518,54 +832,50 @@ pub fn run_up(args: UpArgs) -> anyhow::Result<()> {
             }
         }
         let coord = coord.context("could not start the coordinator")?;
-        let mut children = Children(Vec::new());
-        for i in 0..args.workers {
-            let work = out.join(".vega-work").join(format!("w{i}"));
-            let child = Command::new(&exe)
-                .arg("worker")
-                .args(["--connect", &endpoint, "--cluster", "up", "--threads", &per_worker.to_string()])
-                .arg("--work-dir")
-                .arg(&work)
-                .args(["--id", &format!("up-w{i}-{}", std::process::id())])
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(if args.quiet { Stdio::null() } else { Stdio::inherit() })
-                .spawn()
-                .with_context(|| format!("spawning worker {i} ({})", exe.display()))?;
-            children.0.push(child);
+        let result = async {
+            // The coordinator's own session serves this process's queries (no second session to open).
+            // Submit before the workers exist, so their first lease request already finds work.
+            let c = Client::with_session(coord.session().clone(), "up");
+            c.wait_ready(Duration::from_secs(20)).await.context("the coordinator did not answer")?;
+            let sub = submit_or_resume(&args, &c, &spec, &out).await?;
+            let submitted_s = started.elapsed().as_secs_f64();
+            let mut children = Children(Vec::new());
+            for w in worker_launches(args.roles, args.workers, &endpoint, per_worker, &out, std::process::id()) {
+                let log_path = logs.join(format!("{}.log", w.name));
+                let log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+                let child = Command::new(&exe)
+                    .args(&w.args)
+                    .stdin(Stdio::null())
+                    .stdout(log.try_clone().context("log file")?)
+                    .stderr(log)
+                    .spawn()
+                    .with_context(|| format!("spawning worker {} ({})", w.name, exe.display()))?;
+                children.0.push(child);
+            }
+            let r = drive_up(&args, &c, sub, &spec, &out, &mut children, started, submitted_s).await;
+            // Not `close`: the session is the coordinator's.
+            drop(c);
+            children.stop(Duration::from_secs(10));
+            r
         }
-        let result = drive_up(&args, &spec, &endpoint, &out, &mut children).await;
-        children.stop(Duration::from_secs(10));
+        .await;
         let _ = coord.stop().await;
         result
     })
 }
 
-async fn drive_up(args: &UpArgs, spec: &JobSpec, endpoint: &str, out: &Path, children: &mut Children) -> anyhow::Result<()> {
-    let net = NetConfig::client(endpoint);
-    let c = Client::connect_ready(&net, "up", Duration::from_secs(20)).await?;
-    let started = Instant::now();
-    // Resume: a previous `vega up` into the same OUT with the same spec left its job in the state
-    // directory; reuse it (finished shards stay finished). Other unfinished jobs there are cancelled.
-    let toml = spec.to_toml_string();
-    let previous = c.status(None, false).await?.jobs;
-    let mut reuse = None;
-    for j in &previous {
-        if j.state == JobState::Running && j.spec_toml == toml && reuse.is_none() {
-            reuse = Some(j.clone());
-        } else if j.state == JobState::Running {
-            c.cancel(j.id).await?;
-        }
-    }
-    let sub = match reuse {
-        Some(j) => {
-            if !args.quiet {
-                eprintln!("vega up: resuming job {} ({} of {} shards already done)", j.id, j.shards_done, j.n_shards);
-            }
-            vega_coordinator::protocol::SubmitReply { job_id: j.id, n_shards: j.n_shards, n_frames: j.frames_total }
-        }
-        None => c.submit(&toml).await.context("submitting the job")?,
-    };
+#[allow(clippy::too_many_arguments)]
+async fn drive_up(
+    args: &UpArgs,
+    c: &Client,
+    sub: vega_coordinator::protocol::SubmitReply,
+    spec: &JobSpec,
+    out: &Path,
+    children: &mut Children,
+    started: Instant,
+    submitted_s: f64,
+) -> anyhow::Result<()> {
+    let n_procs = children.0.len();
     if sub.n_shards < args.workers as u32 && !args.quiet {
         eprintln!("vega up: only {} shard(s) for {} workers; use --frames-per-shard to split finer", sub.n_shards, args.workers);
     }
@@ -581,7 +891,8 @@ async fn drive_up(args: &UpArgs, spec: &JobSpec, endpoint: &str, out: &Path, chi
         stop_signal().await;
         flag.store(true, Ordering::Relaxed);
     });
-    let mut pulled = vega_coordinator::client::PullSummary::default();
+    let mut timing = UpTiming { submitted_s, ..UpTiming::default() };
+    let mut pulled = 0u32;
     let mut last_pull = Instant::now();
     let job = loop {
         if interrupted.load(Ordering::Relaxed) {
@@ -596,6 +907,9 @@ async fn drive_up(args: &UpArgs, spec: &JobSpec, endpoint: &str, out: &Path, chi
             }
         };
         let elapsed = started.elapsed().as_secs_f64().max(1e-3);
+        if timing.first_frame_s.is_none() && j.frames_done > 0 {
+            timing.first_frame_s = Some(elapsed);
+        }
         bar.set_position(j.frames_done.min(j.frames_total));
         bar.set_message(format!(
             "{:.2} frames/s  shards {}/{} ({} leased, {} failed)  rejects {}  workers {}",
@@ -608,35 +922,38 @@ async fn drive_up(args: &UpArgs, spec: &JobSpec, endpoint: &str, out: &Path, chi
             children.alive()
         ));
         if j.state.is_terminal() {
+            timing.finished_s = elapsed;
             break j;
         }
         if children.alive() == 0 {
             bar.abandon();
-            bail!("every worker process exited before the job finished");
+            bail!("every worker process exited before the job finished (logs in {})", out.join("logs").display());
         }
-        // Pull finished shards as they come, so the end is quick.
-        if last_pull.elapsed() > Duration::from_secs(2) && j.shards_done > pulled.fetched + pulled.skipped {
+        // A job that uploads (resumed from an older state directory): pull finished shards as they come,
+        // so the end is quick. Jobs written straight into OUT need no pull.
+        if j.output.is_none() && last_pull.elapsed() > Duration::from_secs(2) && j.shards_done > pulled {
             let s = c.pull_job(sub.job_id, out, |_, _| {}).await?;
-            pulled.fetched = s.fetched + s.skipped;
+            pulled = s.fetched + s.skipped;
             last_pull = Instant::now();
         }
-        tokio::time::sleep(Duration::from_millis(200)).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
     };
+    // The workers may leave now (they overlap their shutdown with the last pull and job.json).
+    children.terminate();
     bar.finish_and_clear();
-    let s = c.pull_job(sub.job_id, out, |_, _| {}).await.context("pulling shards")?;
+    // Fetches what is not in OUT yet; shards already there are only checked against their digest.
+    c.pull_job(sub.job_id, out, |_, _| {}).await.context("pulling shards")?;
     let elapsed = started.elapsed().as_secs_f64();
     let final_status = c.status(Some(sub.job_id), true).await?.jobs.remove(0);
-    write_job_json(out, spec, &final_status, elapsed, args.workers)?;
-    c.close().await;
-    let _ = s;
+    write_job_json(out, spec, &final_status, elapsed, n_procs, timing)?;
     if !args.quiet {
         eprintln!(
-            "{} frames ({} written, {} rejected) in {elapsed:.1} s = {:.2} frames/s with {} workers; {} shards -> {}",
+            "{} frames ({} written, {} rejected) in {elapsed:.1} s = {:.2} frames/s with {} worker process(es); {} shards -> {}",
             job.frames_total,
             final_status.frames_kept,
             final_status.rejects,
             job.frames_total as f64 / elapsed.max(1e-9),
-            args.workers,
+            n_procs,
             final_status.n_shards,
             out.display()
         );
@@ -676,6 +993,13 @@ pub struct BenchClusterArgs {
     /// Frames per shard in the end-to-end comparison.
     #[arg(long, default_value_t = 2)]
     pub e2e_frames_per_shard: u32,
+    /// Runs of each side in the end-to-end comparison, alternated (generate, up, generate, up...); the
+    /// medians are compared.
+    #[arg(long, default_value_t = 3)]
+    pub e2e_runs: usize,
+    /// Only the end-to-end comparison (no throughput or RSS tests).
+    #[arg(long)]
+    pub e2e_only: bool,
     /// Job spec for the end-to-end comparison.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -869,17 +1193,33 @@ fn bench_e2e(args: &BenchClusterArgs) -> anyhow::Result<serde_json::Value> {
         anyhow::ensure!(st.success(), "vega {sub} failed");
         Ok(t0.elapsed().as_secs_f64())
     };
-    let gen_s = time("generate", &[], &dir.join("generate"))?;
-    let up_s = time("up", &["--workers", "2"], &dir.join("up"))?;
     let digests = |p: &Path| -> anyhow::Result<Vec<String>> {
         let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p.join("job.json"))?)?;
         Ok(v["shards"].as_array().map(|a| a.iter().map(|s| s["blake3"].as_str().unwrap_or("").to_string()).collect()).unwrap_or_default())
     };
-    let same = digests(&dir.join("generate"))? == digests(&dir.join("up"))?;
+    let median = |v: &mut Vec<f64>| -> f64 {
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    };
+    let (mut gen_runs, mut up_runs) = (Vec::new(), Vec::new());
+    let mut same = true;
+    for r in 0..args.e2e_runs.max(1) {
+        let (g, u) = (dir.join(format!("generate-{r}")), dir.join(format!("up-{r}")));
+        gen_runs.push(time("generate", &[], &g)?);
+        up_runs.push(time("up", &["--workers", "2"], &u)?);
+        same &= digests(&g)? == digests(&u)?;
+        let _ = std::fs::remove_dir_all(&g);
+        let _ = std::fs::remove_dir_all(&u);
+    }
+    let runs = serde_json::json!({"generate_s": gen_runs.clone(), "up_2_workers_s": up_runs.clone()});
+    let gen_s = median(&mut gen_runs);
+    let up_s = median(&mut up_runs);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(serde_json::json!({
         "frames": args.e2e_frames,
         "frames_per_shard": args.e2e_frames_per_shard,
+        "runs": runs,
         "generate_s": gen_s,
         "up_2_workers_s": up_s,
         "generate_frames_per_s": args.e2e_frames as f64 / gen_s,
@@ -892,23 +1232,30 @@ fn bench_e2e(args: &BenchClusterArgs) -> anyhow::Result<serde_json::Value> {
 
 pub fn run_bench_cluster(args: BenchClusterArgs) -> anyhow::Result<()> {
     let rt = runtime()?;
-    let throughput = rt.block_on(bench_throughput(&args))?;
-    let rss_default = rt.block_on(bench_rss(&args, JobSpec::default().frames_per_shard))?;
-    let rss_one = rt.block_on(bench_rss(&args, 1))?;
+    let (throughput, rss) = if args.e2e_only {
+        (serde_json::Value::Null, Vec::new())
+    } else {
+        let t = rt.block_on(bench_throughput(&args))?;
+        let rss_default = rt.block_on(bench_rss(&args, JobSpec::default().frames_per_shard))?;
+        let rss_one = rt.block_on(bench_rss(&args, 1))?;
+        (t, vec![rss_default, rss_one])
+    };
     let e2e = if args.e2e_frames > 0 { Some(bench_e2e(&args)?) } else { None };
     let report = serde_json::json!({
         "throughput": throughput,
-        "rss": [rss_default, rss_one],
+        "rss": rss,
         "end_to_end": e2e,
     });
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
-            "coordinator: {:.0} messages/s with {} simulated workers (goal 10000)",
-            report["throughput"]["messages_per_s"].as_f64().unwrap_or(0.0),
-            args.sim_workers
-        );
+        if !args.e2e_only {
+            println!(
+                "coordinator: {:.0} messages/s with {} simulated workers (goal 10000)",
+                report["throughput"]["messages_per_s"].as_f64().unwrap_or(0.0),
+                args.sim_workers
+            );
+        }
         for r in report["rss"].as_array().into_iter().flatten() {
             println!(
                 "coordinator RSS with a {}-frame job in {} shards: {:.1} MB (goal 200)",
@@ -917,7 +1264,8 @@ pub fn run_bench_cluster(args: BenchClusterArgs) -> anyhow::Result<()> {
         }
         if let Some(e) = report["end_to_end"].as_object() {
             println!(
-                "end to end: vega up --workers 2 {:.2} frames/s vs vega generate {:.2} frames/s = {:.2}x (goal 0.9x); digests identical: {}",
+                "end to end (medians of {} alternated runs): vega up --workers 2 {:.2} frames/s vs vega generate {:.2} frames/s = {:.2}x (goal 0.9x); digests identical: {}",
+                args.e2e_runs.max(1),
                 e["up_frames_per_s"].as_f64().unwrap_or(0.0),
                 e["generate_frames_per_s"].as_f64().unwrap_or(0.0),
                 e["ratio"].as_f64().unwrap_or(0.0),
@@ -926,4 +1274,77 @@ pub fn run_bench_cluster(args: BenchClusterArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn up_worker_launches_follow_the_worker_cli_contract() {
+        let out = Path::new("/o");
+        let all = worker_launches(UpRoles::All, 2, "tcp/127.0.0.1:9", 1, out, 42);
+        assert_eq!(all.len(), 2);
+        assert_eq!(all[1].name, "w1");
+        assert_eq!(
+            all[1].args,
+            ["worker", "--connect", "tcp/127.0.0.1:9", "--cluster", "up", "--threads", "1", "--work-dir", "/o/.vega-work/w1", "--id", "up-w1-42"]
+        );
+        let split = worker_launches(UpRoles::Split, 2, "tcp/127.0.0.1:9", 1, out, 42);
+        let names: Vec<&str> = split.iter().map(|w| w.name.as_str()).collect();
+        assert_eq!(names, ["perception", "planner0", "planner1"]);
+        let p = &split[0].args;
+        assert_eq!(&p[..3], ["worker", "--role", "perception"]);
+        assert!(p.windows(2).any(|w| w == ["--connect", "tcp/127.0.0.1:9"]));
+        assert!(p.windows(2).any(|w| w == ["--shm-instance", "up-42"]));
+        for pl in &split[1..] {
+            assert_eq!(&pl.args[..5], ["worker", "--role", "planner", "--shm-instance", "up-42"]);
+            assert!(!pl.args.iter().any(|a| a == "--connect"), "planners need no --connect: {:?}", pl.args);
+        }
+    }
+
+    fn job(state: JobState) -> JobStatus {
+        JobStatus {
+            id: 7,
+            state,
+            priority: 0,
+            source: "synthetic".into(),
+            seed: 1,
+            frame_start: 0,
+            frame_end: 10,
+            n_shards: 2,
+            shards_pending: 0,
+            shards_leased: 1,
+            shards_done: 1,
+            shards_failed: 0,
+            frames_total: 10,
+            frames_done: 6,
+            frames_kept: 4,
+            rejects: 1,
+            rejects_by_reason: [("no_floor".to_string(), 1)].into_iter().collect(),
+            frames_per_s: 2.0,
+            output: None,
+            failed: Vec::new(),
+            shards: Vec::new(),
+            spec_toml: String::new(),
+        }
+    }
+
+    #[test]
+    fn status_lines_and_verdicts() {
+        let j = job(JobState::Running);
+        let line = job_line(&j, 2.0);
+        assert!(line.contains("job 7 [running]") && line.contains("6/10 frames") && line.contains("ETA 0:00:02"), "{line}");
+        let st = StatusReply { jobs: vec![j.clone()], workers: Vec::new(), lease_ms: 1000 };
+        let text = render_status(&st, false);
+        assert!(text.contains("rejects by reason: no_floor 1"), "{text}");
+        assert!(watch_verdict(&st).is_ok());
+        let mut f = job(JobState::Failed);
+        f.failed = vec![(1, "boom".into())];
+        let st = StatusReply { jobs: vec![f], workers: Vec::new(), lease_ms: 1000 };
+        let e = watch_verdict(&st).unwrap_err().to_string();
+        assert!(e.contains("job 7 failed") && e.contains("shard 1: boom"), "{e}");
+        let st = StatusReply { jobs: vec![job(JobState::Cancelled)], workers: Vec::new(), lease_ms: 1000 };
+        assert!(watch_verdict(&st).unwrap_err().to_string().contains("cancelled"));
+    }
 }

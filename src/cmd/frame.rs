@@ -6,7 +6,8 @@ use vega_worker::convert::KernelParams;
 
 #[derive(clap::Args)]
 pub struct FrameArgs {
-    /// `synthetic[:SEED]` or `rgbd:PATH/TO/MANIFEST.toml`.
+    /// `synthetic[:SEED[:WxH]]`, `rgbd:MANIFEST.toml`, `precomputed:DIR`, `video:PATH[@FPS]` (RGB only) or
+    /// `python:MODULE:FUNCTION@SOURCE` (a model over another source, e.g. `…@video:clip.mp4@5`).
     #[arg(long, default_value = "synthetic")]
     source: String,
     /// Frame id within the source.
@@ -32,7 +33,7 @@ pub fn run(args: FrameArgs) -> anyhow::Result<()> {
     spec.source = args.source.clone();
     spec.seed = args.seed;
     let params = KernelParams::from_spec(&spec)?;
-    let source = vega_perception::open_source(&spec.source)?;
+    let source = vega_worker::pipeline::open_source(&spec)?;
     let frame = source.frame(args.frame).with_context(|| format!("reading frame {}", args.frame))?;
     let pm = frame.point_map();
     let mut scratch = vega_geometry::GeometryScratch::default();

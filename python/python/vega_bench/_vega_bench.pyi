@@ -39,6 +39,22 @@ class _Bench:
     def items(
         self, modalities: List[str]
     ) -> Tuple[npt.NDArray[np.uint64], npt.NDArray[np.uint32], npt.NDArray[np.uint8]]: ...
+    def frame_tuples(
+        self,
+        frame_ids: List[int],
+        modalities: List[str],
+        image_size: Optional[Tuple[int, int]] = None,
+        traj_stride: int = 1,
+        esdf: bool = False,
+        threads: int = 1,
+        image: bool = True,
+    ) -> List[Optional[Dict[str, Any]]]:
+        """The training tuples of whole frames (one dict per id, ``None`` for a frame the bench lacks):
+        ``image`` (3, H, W) uint8 and, for the frame's K items, ``goal_index``, ``modality`` (K,) int64,
+        ``text`` (K strings), ``box`` (K, 4), ``waypoint``, ``goal_position`` (K, 2) float32,
+        ``trajectory`` (K, T, 2) float32 (padded with the last point), ``trajectory_len`` (K,) int64,
+        ``esdf``, ``frame_id``, ``width``, ``height``. Decoded on ``threads`` threads without the GIL."""
+        ...
     def shards(self) -> List[Dict[str, Any]]: ...
     def rejects(self) -> List[Dict[str, Any]]: ...
     def verify(self) -> None: ...

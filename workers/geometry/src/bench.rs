@@ -100,6 +100,19 @@ impl Scene {
         ([x[2], y[2], z[2]], self.camera_height)
     }
 
+    /// [`Self::floor_plane`] as a [`crate::GroundPlane`] (no inlier statistics: it is the truth, not a
+    /// fit).
+    pub fn ground_plane(&self) -> crate::GroundPlane {
+        let (normal, offset) = self.floor_plane();
+        crate::GroundPlane {
+            normal,
+            offset,
+            n_inliers: 0,
+            inlier_ratio: 0.0,
+            rms_residual: 0.0,
+        }
+    }
+
     /// A world point in the camera frame.
     pub fn world_to_camera(&self, p: [f64; 3]) -> [f64; 3] {
         let [x, y, z] = self.camera_axes();

@@ -16,7 +16,12 @@
 //! polar grid around the robot (bearing bins of `res / r_max` rad, so a bin is at most one cell wide at
 //! the far corner of the grid; range bins of `res / 2`); one prefix sum per bearing gives coverage, and
 //! each Cartesian cell reads the polar bin of its centre through a lookup table cached per grid. Cost:
-//! O(pixels + polar bins in the field of view + cells).
+//! O(pixels + polar bins in the field of view + cells). The per-point work is split in two: phase A
+//! computes, branch-free over a chunk of points (so it vectorises; `simd.rs` dispatches it), each point's
+//! obstacle cell, difference-array updates and bearing bin as indices, with "none" pointing at one dummy
+//! slot past the end of each array; phase B scatters them without a branch. Every output is an integer
+//! count or a minimum, so the order of the points does not matter: `process_frame` passes the valid
+//! points the plane fit already gathered.
 //!
 //! **Blind spot.** Per bearing reached by at least one ray, `near` is the smallest range at which a ray
 //! of that bearing starts observing (its `s_enter`, or its end point if it frees nothing). With
@@ -104,7 +109,14 @@ pub fn visibility(
             what: "leveling must be finite",
         });
     }
-    Ok(visibility_with(pm, leveling, bev, params, &mut scratch.vis))
+    crate::plane::gather_valid(pm, &mut scratch.plane);
+    Ok(visibility_with(
+        scratch.plane.valid(),
+        leveling,
+        bev,
+        params,
+        &mut scratch.vis,
+    ))
 }
 
 /// Largest number of polar bins (64 MiB of counters); beyond it the bearing bins are coarsened.
@@ -223,7 +235,8 @@ impl Transform {
     }
 }
 
-/// ⌊f⌋ for 0 ≤ f < 2²², with float and integer-lane operations only (vectorises, unlike `as`).
+/// ⌊f⌋ for 0 ≤ f < 2²², with float and integer-lane operations only (vectorises, unlike `as`); any
+/// other input gives an unspecified value (callers select it away).
 #[inline(always)]
 fn floor_u32(f: f32) -> u32 {
     const MAGIC: f32 = 8_388_608.0; // 2^23: adding it rounds to the nearest integer
@@ -255,8 +268,11 @@ pub(crate) fn fast_atan2(y: f32, x: f32) -> f32 {
     if y < 0.0 { -r } else { r }
 }
 
+/// Visibility of the valid points `(xs, ys, zs)` (camera frame; every point finite, as
+/// [`crate::plane::gather_valid`] leaves them). The order of the points does not matter: every output is
+/// an integer count or a minimum.
 pub(crate) fn visibility_with(
-    pm: &PointMap,
+    (xs, ys, zs): (&[f32], &[f32], &[f32]),
     leveling: &Leveling,
     bev: &BevParams,
     params: &VisibilityParams,
@@ -266,129 +282,51 @@ pub(crate) fn visibility_with(
     s.lut.build(spec);
     let (n_b, n_r) = (s.lut.n_b, s.lut.n_r);
     let row = n_r + 1;
-    if s.diff.len() != n_b * row {
+    // one slot past each array takes the updates of points that have none (branch-free scatter)
+    let (dummy_diff, dummy_b, dummy_hit) = (n_b * row, n_b, spec.len());
+    if s.diff.len() != dummy_diff + 1 {
         s.diff.clear();
-        s.diff.resize(n_b * row, 0);
+        s.diff.resize(dummy_diff + 1, 0);
         s.near.clear();
-        s.near.resize(n_b, f32::INFINITY);
+        s.near.resize(dummy_b + 1, f32::INFINITY);
     }
     s.hits.clear();
-    s.hits.resize(spec.len(), 0);
+    s.hits.resize(dummy_hit + 1, 0);
 
-    let tf = Transform::new(leveling);
-    let h = tf.h;
-    let (zmin, zmax) = (bev.z_min, bev.z_max);
-    let top = params.free_below.unwrap_or(zmin).max(0.0);
-    let (x0, y0, inv_res) = (spec.origin_x, spec.origin_y, 1.0 / spec.resolution);
-    let (nx, ny) = (spec.nx, spec.ny);
-    let (beta0, inv_dbeta, inv_dr) = (s.lut.beta0, s.lut.inv_dbeta, s.lut.inv_dr);
-    let (mut b_lo, mut b_hi) = (usize::MAX, 0usize);
+    let k = Kernel::new(leveling, bev, params, &s.lut);
+    let n = xs.len().min(ys.len()).min(zs.len());
+    let (xs, ys, zs) = (&xs[..n], &ys[..n], &zs[..n]);
+    let diff = &mut s.diff[..dummy_diff + 1];
+    let near = &mut s.near[..dummy_b + 1];
+    let hits = &mut s.hits[..dummy_hit + 1];
+    let mut out = PhaseA::default();
     let mut n_obstacle_points = 0usize;
-    let pts = pm.points();
-    let mask = pm.mask();
-    let diff = &mut s.diff[..];
-    let near = &mut s.near[..];
-    let hits = &mut s.hits[..];
-
-    // Phase A computes, branch-free over a chunk (so it vectorises), each point's obstacle cell, bearing
-    // bin, free interval and `near` candidate; phase B scatters them.
-    const CHUNK: usize = 256;
-    let mut px = [0f32; CHUNK];
-    let mut py = [0f32; CHUNK];
-    let mut pz = [0f32; CHUNK];
-    let mut okf = [0f32; CHUNK];
-    // phase A outputs, all f32 so the loop vectorises (negative = none)
-    let mut ofx = [0f32; CHUNK];
-    let mut ofy = [0f32; CHUNK];
-    let mut fbin = [0f32; CHUNK];
-    let mut fr0 = [0f32; CHUNK];
-    let mut fr1 = [0f32; CHUNK];
-    let mut fnear = [0f32; CHUNK];
-    let (nx_f, ny_f, n_b_f) = (nx as f32, ny as f32, n_b as f32);
-    let n_r_last_f = (n_r - 1) as f32;
-    let r_cap = n_r as f32 + 1.0;
-    let h_le_top = h <= top;
-    let mut start = 0;
-    while start < pts.len() {
-        let end = (start + CHUNK).min(pts.len());
-        let len = end - start;
-        // deinterleave; invalid points become (0, 0, 0) and are masked out below
-        for (k, p) in pts[start..end].iter().enumerate() {
-            let finite = crate::plane::all_finite(p);
-            okf[k] = if finite { 1.0 } else { 0.0 };
-            px[k] = if finite { p[0] } else { 0.0 };
-            py[k] = if finite { p[1] } else { 0.0 };
-            pz[k] = if finite { p[2] } else { 0.0 };
+    for ((cx, cy), cz) in xs.chunks(CHUNK).zip(ys.chunks(CHUNK)).zip(zs.chunks(CHUNK)) {
+        let len = cx.len().min(CHUNK);
+        n_obstacle_points += crate::simd::vis_phase_a(&k, cx, cy, cz, &mut out) as usize;
+        // phase B: scatter (every index is in range or the dummy slot)
+        for i in 0..len {
+            let h = (out.hit[i] as usize).min(dummy_hit);
+            hits[h] += 1;
+            let (a0, a1) = (
+                (out.d0[i] as usize).min(dummy_diff),
+                (out.d1[i] as usize).min(dummy_diff),
+            );
+            diff[a0] += 1;
+            diff[a1] -= 1;
+            let b = (out.bin[i] as usize).min(dummy_b);
+            near[b] = near[b].min(out.near[i]);
         }
-        if let Some(m) = mask {
-            for (o, &mv) in okf[..len].iter_mut().zip(&m[start..end]) {
-                if mv == 0 {
-                    *o = 0.0;
-                }
-            }
-        }
-        for k in 0..CHUNK {
-            let [x, y, z] = tf.apply([px[k], py[k], pz[k]]);
-            let valid = okf[k] > 0.5;
-            // occupancy
-            let fx = (x - x0) * inv_res;
-            let fy = (y - y0) * inv_res;
-            let in_grid = (fx >= 0.0) & (fy >= 0.0) & (fx < nx_f) & (fy < ny_f);
-            let obstacle = valid & in_grid & (z >= zmin) & (z <= zmax);
-            ofx[k] = if obstacle { fx } else { -1.0 };
-            ofy[k] = fy;
-            // visibility
-            let rho = (x * x + y * y).sqrt();
-            let bf = (fast_atan2(y, x) - beta0) * inv_dbeta;
-            let in_fan = valid & (rho > 1e-6) & (bf >= 0.0) & (bf < n_b_f);
-            fbin[k] = if in_fan { bf } else { -1.0 };
-            let frees = (z < top) | h_le_top;
-            let s_enter = if h_le_top {
-                0.0
-            } else {
-                rho * (h - top) / (h - z)
-            };
-            let s_end = if z > top {
-                rho * (top - h) / (z - h) // leaves the band on its way up (h ≤ top here)
-            } else if z < 0.0 {
-                rho * h / (h - z) // crosses the floor before the point
-            } else {
-                rho // ends on the floor (end bin seen) or on an obstacle (end bin excluded)
-            };
-            // bins as floats: r1 excludes the end bin of an obstacle point (⌊x⌋ − 1 = ⌊x − 1⌋)
-            let r0f = (s_enter * inv_dr).clamp(0.0, r_cap);
-            let excl = if (z >= zmin) & (z <= top) { 1.0 } else { 0.0 };
-            let r1f = ((s_end * inv_dr).clamp(0.0, r_cap) - excl).min(n_r_last_f);
-            let has = frees & (r1f >= 0.0) & (r0f <= n_r_last_f);
-            fr0[k] = if has { r0f } else { -1.0 };
-            fr1[k] = r1f;
-            fnear[k] = if frees { s_enter } else { rho };
-        }
-        for k in 0..len {
-            if ofx[k] >= 0.0 {
-                hits[floor_u32(ofx[k]) as usize * ny + floor_u32(ofy[k]) as usize] += 1;
-                n_obstacle_points += 1;
-            }
-            if fbin[k] < 0.0 {
-                continue;
-            }
-            let b = (floor_u32(fbin[k]) as usize).min(n_b - 1);
-            b_lo = b_lo.min(b);
-            b_hi = b_hi.max(b);
-            if fr0[k] >= 0.0 {
-                let (r0, r1) = (floor_u32(fr0[k]) as usize, floor_u32(fr1[k]) as usize);
-                if r0 <= r1 {
-                    let base = b * row;
-                    diff[base + r0] += 1;
-                    diff[base + r1 + 1] -= 1;
-                }
-            }
-            if fnear[k] < near[b] {
-                near[b] = fnear[k];
-            }
-        }
-        start = end;
     }
+    // the bearings reached are those whose `near` became finite (every ray in the fan sets it)
+    let b_lo = near[..dummy_b]
+        .iter()
+        .position(|v| v.is_finite())
+        .unwrap_or(usize::MAX);
+    let b_hi = near[..dummy_b]
+        .iter()
+        .rposition(|v| v.is_finite())
+        .unwrap_or(0);
 
     // coverage counts per bearing in the window of bearings hit
     if b_lo <= b_hi {
@@ -410,7 +348,7 @@ pub(crate) fn visibility_with(
     let assume_free = params.blind_spot == BlindSpot::AssumeFree;
     let foot = params.footprint_radius;
     let minpts = bev.min_points_per_cell.max(1);
-    for (c, out) in classes.data.iter_mut().enumerate() {
+    for (c, cell) in classes.data.iter_mut().enumerate() {
         let class = if hits[c] >= minpts {
             CellClass::Occupied
         } else {
@@ -430,17 +368,255 @@ pub(crate) fn visibility_with(
             CellClass::Occupied => counts.occupied += 1,
             CellClass::Unknown => counts.unknown += 1,
         }
-        *out = class as u8;
+        *cell = class as u8;
     }
 
-    // restore the all-zero / all-infinite invariants
+    // restore the all-zero / all-infinite invariants (the dummy slots too)
     if b_lo <= b_hi {
         diff[b_lo * row..(b_hi + 1) * row].fill(0);
         near[b_lo..=b_hi].fill(f32::INFINITY);
     }
+    diff[dummy_diff] = 0;
+    near[dummy_b] = f32::INFINITY;
     Visibility {
         classes,
         counts,
         n_obstacle_points,
+    }
+}
+
+/// Points per phase-A chunk.
+pub(crate) const CHUNK: usize = 256;
+
+/// Per-point outputs of phase A: the obstacle cell, the two difference-array updates, the bearing bin
+/// and its `near` candidate; the index past the end of an array (the dummy slot) means "none".
+pub(crate) struct PhaseA {
+    pub(crate) hit: [u32; CHUNK],
+    pub(crate) d0: [u32; CHUNK],
+    pub(crate) d1: [u32; CHUNK],
+    pub(crate) bin: [u32; CHUNK],
+    pub(crate) near: [f32; CHUNK],
+}
+
+impl Default for PhaseA {
+    fn default() -> Self {
+        Self {
+            hit: [0; CHUNK],
+            d0: [0; CHUNK],
+            d1: [0; CHUNK],
+            bin: [0; CHUNK],
+            near: [0.0; CHUNK],
+        }
+    }
+}
+
+/// The constants of phase A.
+#[derive(Clone, Copy)]
+pub(crate) struct Kernel {
+    tf: Transform,
+    x0: f32,
+    y0: f32,
+    inv_res: f32,
+    nx_f: f32,
+    ny_f: f32,
+    ny: u32,
+    zmin: f32,
+    zmax: f32,
+    top: f32,
+    beta0: f32,
+    inv_dbeta: f32,
+    n_b_f: f32,
+    n_b_last: u32,
+    inv_dr: f32,
+    r_cap: f32,
+    n_r_last_f: f32,
+    row: u32,
+    dummy_hit: u32,
+    dummy_diff: u32,
+    dummy_b: u32,
+}
+
+impl Kernel {
+    fn new(
+        leveling: &Leveling,
+        bev: &BevParams,
+        params: &VisibilityParams,
+        lut: &PolarLut,
+    ) -> Self {
+        let spec = bev.grid;
+        let (n_b, n_r) = (lut.n_b, lut.n_r);
+        Self {
+            tf: Transform::new(leveling),
+            x0: spec.origin_x,
+            y0: spec.origin_y,
+            inv_res: 1.0 / spec.resolution,
+            nx_f: spec.nx as f32,
+            ny_f: spec.ny as f32,
+            ny: spec.ny as u32,
+            zmin: bev.z_min,
+            zmax: bev.z_max,
+            top: params.free_below.unwrap_or(bev.z_min).max(0.0),
+            beta0: lut.beta0,
+            inv_dbeta: lut.inv_dbeta,
+            n_b_f: n_b as f32,
+            n_b_last: (n_b - 1) as u32,
+            inv_dr: lut.inv_dr,
+            r_cap: n_r as f32 + 1.0,
+            n_r_last_f: (n_r - 1) as f32,
+            row: (n_r + 1) as u32,
+            dummy_hit: spec.len() as u32,
+            dummy_diff: (n_b * (n_r + 1)) as u32,
+            dummy_b: n_b as u32,
+        }
+    }
+}
+
+/// Phase A over one chunk of at most [`CHUNK`] points, branch-free per point so it vectorises: fills
+/// `out[..len]` and returns the number of obstacle points. Each quantity is computed the same way in every lane, so the result does
+/// not depend on the vector width it is compiled for.
+#[inline(always)]
+pub(crate) fn phase_a(k: &Kernel, xs: &[f32], ys: &[f32], zs: &[f32], out: &mut PhaseA) -> u32 {
+    let len = xs.len().min(ys.len()).min(zs.len()).min(CHUNK);
+    let (xs, ys, zs) = (&xs[..len], &ys[..len], &zs[..len]);
+    let Kernel {
+        tf,
+        x0,
+        y0,
+        inv_res,
+        nx_f,
+        ny_f,
+        ny,
+        zmin,
+        zmax,
+        top,
+        beta0,
+        inv_dbeta,
+        n_b_f,
+        n_b_last,
+        inv_dr,
+        r_cap,
+        n_r_last_f,
+        row,
+        dummy_hit,
+        dummy_diff,
+        dummy_b,
+    } = *k;
+    let h = tf.h;
+    let h_le_top = h <= top;
+    let (hit, d0, d1, bin, near) = (
+        &mut out.hit[..len],
+        &mut out.d0[..len],
+        &mut out.d1[..len],
+        &mut out.bin[..len],
+        &mut out.near[..len],
+    );
+    let mut n_obs = 0u32;
+    for i in 0..len {
+        let [x, y, z] = tf.apply([xs[i], ys[i], zs[i]]);
+        // occupancy
+        let fx = (x - x0) * inv_res;
+        let fy = (y - y0) * inv_res;
+        let in_grid = (fx >= 0.0) & (fy >= 0.0) & (fx < nx_f) & (fy < ny_f);
+        let obstacle = in_grid & (z >= zmin) & (z <= zmax);
+        let cell = floor_u32(fx).wrapping_mul(ny).wrapping_add(floor_u32(fy));
+        hit[i] = if obstacle { cell } else { dummy_hit };
+        n_obs += obstacle as u32;
+        // visibility
+        let rho = (x * x + y * y).sqrt();
+        let bf = (fast_atan2(y, x) - beta0) * inv_dbeta;
+        let in_fan = (rho > 1e-6) & (bf >= 0.0) & (bf < n_b_f);
+        let b = floor_u32(bf).min(n_b_last);
+        let frees = (z < top) | h_le_top;
+        // the ray's height is h + (z − h)·s/ρ: one reciprocal gives where it crosses `top` and the floor
+        let inv = rho / (h - z);
+        let s_enter = if h_le_top { 0.0 } else { (h - top) * inv };
+        let s_end = if z > top {
+            (h - top) * inv // leaves the band on its way up (h ≤ top here)
+        } else if z < 0.0 {
+            h * inv // crosses the floor before the point
+        } else {
+            rho // ends on the floor (end bin seen) or on an obstacle (end bin excluded)
+        };
+        // bins as floats: r1 excludes the end bin of an obstacle point (⌊x⌋ − 1 = ⌊x − 1⌋)
+        let r0f = (s_enter * inv_dr).max(0.0).min(r_cap);
+        let excl = if (z >= zmin) & (z <= top) { 1.0 } else { 0.0 };
+        let r1f = ((s_end * inv_dr).max(0.0).min(r_cap) - excl).min(n_r_last_f);
+        let (r0, r1) = (floor_u32(r0f), floor_u32(r1f));
+        let has = in_fan & frees & (r1f >= 0.0) & (r0f <= n_r_last_f) & (r0 <= r1);
+        let base = b.wrapping_mul(row);
+        d0[i] = if has {
+            base.wrapping_add(r0)
+        } else {
+            dummy_diff
+        };
+        d1[i] = if has {
+            base.wrapping_add(r1).wrapping_add(1)
+        } else {
+            dummy_diff
+        };
+        bin[i] = if in_fan { b } else { dummy_b };
+        near[i] = if frees { s_enter } else { rho };
+    }
+    n_obs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::LevelParams;
+    use crate::bench::Scene;
+
+    /// The dispatched phase A (AVX2 where the CPU has it) gives the same bits as the portable one, on
+    /// a rendered scene's points and on awkward ones (at the camera, above it, far, on bin edges).
+    #[test]
+    fn dispatched_phase_a_equals_the_portable_one() {
+        let scene = Scene::random_indoor(2);
+        let (pts, _) = scene.render(160, 120, 2);
+        let leveling = crate::level(&scene.ground_plane(), &LevelParams::default()).unwrap();
+        let mut pts: Vec<[f32; 3]> = pts
+            .into_iter()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .collect();
+        pts.extend([
+            [0.0, 0.0, 0.0],
+            [0.0, -3.0, 0.5],
+            [1e6, 1e6, 1e6],
+            [0.0, 0.0, 1e-7],
+            [-2.5, 0.1, 0.0],
+        ]);
+        for (bev, vis) in [
+            (BevParams::default(), VisibilityParams::default()),
+            (
+                BevParams {
+                    z_min: 2.0,
+                    z_max: 3.0,
+                    ..BevParams::default()
+                },
+                VisibilityParams {
+                    free_below: Some(1.6),
+                    ..VisibilityParams::default()
+                },
+            ),
+        ] {
+            let mut lut = PolarLut::default();
+            lut.build(bev.grid);
+            let k = Kernel::new(&leveling, &bev, &vis, &lut);
+            for chunk in pts.chunks(CHUNK) {
+                let xs: Vec<f32> = chunk.iter().map(|p| p[0]).collect();
+                let ys: Vec<f32> = chunk.iter().map(|p| p[1]).collect();
+                let zs: Vec<f32> = chunk.iter().map(|p| p[2]).collect();
+                let (mut a, mut b) = (PhaseA::default(), PhaseA::default());
+                let na = crate::simd::vis_phase_a(&k, &xs, &ys, &zs, &mut a);
+                let nb = phase_a(&k, &xs, &ys, &zs, &mut b);
+                let m = chunk.len();
+                assert_eq!(na, nb);
+                assert_eq!(a.hit[..m], b.hit[..m]);
+                assert_eq!(a.d0[..m], b.d0[..m]);
+                assert_eq!(a.d1[..m], b.d1[..m]);
+                assert_eq!(a.bin[..m], b.bin[..m]);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a.near[..m]), bits(&b.near[..m]));
+            }
+        }
     }
 }

@@ -20,26 +20,31 @@ pub const NO_FEATURE: u32 = u32::MAX;
 /// are at most `MAX_SIDE − 1`, so the saturating `+ 1` of the sweeps keeps the sentinel fixed.
 const FAR: u16 = u16::MAX;
 
-/// One parabola of the lower envelope: apex `v` and `h = f(v) + v²`. Where a parabola starts to be the
-/// lowest is the intersection with the one below it on the stack, `(h − h_below) / (2 (v − v_below))`.
-#[derive(Clone, Copy, Debug, Default)]
-struct Site {
-    v: i64,
-    h: i64,
-}
-
 /// Working memory of the transforms.
 #[derive(Debug, Default)]
 pub struct EdtScratch {
     g: Vec<u16>,
+    g_neg: Vec<u16>,
     d_pos: Vec<u32>,
     d_neg: Vec<u32>,
-    sites: Vec<Site>,
+    stack: Envelope,
+}
+
+/// The parabola stack of a lower envelope: apexes `v` and `h = f(v) + v²` (one slot more than the line,
+/// for the evaluation's sentinel).
+#[derive(Debug, Default)]
+struct Envelope {
+    v: Vec<i64>,
+    h: Vec<i64>,
 }
 
 /// A sampled value of a 1-D transform input: its squared distance, or `None` for +∞.
 trait Sample: Copy {
     fn value(self) -> Option<i64>;
+    /// The output at the sample's own position: `finish(value())`, +∞ as `NO_FEATURE`.
+    fn own(self) -> u32;
+    /// Whether this sample is finite and at least `other` (a +∞ `other` is above every finite sample).
+    fn not_below(self, other: Self) -> bool;
     /// An output squared distance (≥ 0) as u32.
     fn finish(d2: i64) -> u32;
 }
@@ -48,6 +53,14 @@ impl Sample for u32 {
     #[inline(always)]
     fn value(self) -> Option<i64> {
         (self != NO_FEATURE).then_some(self as i64)
+    }
+    #[inline(always)]
+    fn own(self) -> u32 {
+        self
+    }
+    #[inline(always)]
+    fn not_below(self, other: Self) -> bool {
+        self != NO_FEATURE && self >= other
     }
     #[inline(always)]
     fn finish(d2: i64) -> u32 {
@@ -61,6 +74,18 @@ impl Sample for u16 {
     fn value(self) -> Option<i64> {
         (self != FAR).then_some(self as i64 * self as i64)
     }
+    #[inline(always)]
+    fn own(self) -> u32 {
+        if self == FAR {
+            NO_FEATURE
+        } else {
+            self as u32 * self as u32
+        }
+    }
+    #[inline(always)]
+    fn not_below(self, other: Self) -> bool {
+        self != FAR && self >= other
+    }
     /// Both terms are below 2^30 (sides ≤ 32767).
     #[inline(always)]
     fn finish(d2: i64) -> u32 {
@@ -73,87 +98,78 @@ impl Sample for u16 {
 /// Values that would exceed `u32::MAX − 1` saturate there.
 pub fn edt_squared_1d(f: &[u32], out: &mut [u32], scratch: &mut EdtScratch) {
     let n = f.len().min(out.len());
-    lower_envelope(&f[..n], &mut out[..n], &mut scratch.sites);
+    lower_envelope(&f[..n], &mut out[..n], &mut scratch.stack);
 }
 
 /// The lower envelope of the parabolas `(q − p)² + f[p]` over the sites `p` with finite `f[p]`
 /// (Felzenszwalb–Huttenlocher), evaluated at every `q`.
 ///
-/// Intersection abscissae are exact fractions `num / den` of integers (`den > 0`) compared by
-/// cross-multiplication in i64 (|num| < 2^34, den < 2^16), so every comparison is exact and no division
-/// is needed; they are recomputed from the two parabolas involved rather than stored. Only the minimum
-/// value matters at each `q`, so ties may go either way. The top two parabolas live in registers.
+/// Where parabola `b` starts to lie below parabola `a` (apex `a.v < b.v`) is the exact fraction
+/// `(b.h − a.h) / 2(b.v − a.v)`; fractions are compared by cross-multiplication in i64 (|num| < 2^34,
+/// den < 2^16), so every comparison is exact and no division is needed. Only the minimum value matters at
+/// each `q`, so ties may go either way. The top two parabolas of the build live in registers; the
+/// evaluation walks the stack with one multiply-compare per cell.
 #[inline]
-fn lower_envelope<T: Sample>(f: &[T], out: &mut [u32], stack: &mut Vec<Site>) {
+fn lower_envelope<T: Sample>(f: &[T], out: &mut [u32], stack: &mut Envelope) {
     let n = f.len().min(out.len());
     let (f, out) = (&f[..n], &mut out[..n]);
     let Some(first) = f.iter().position(|s| s.value().is_some()) else {
         out.fill(NO_FEATURE);
         return;
     };
-    if stack.len() < n {
-        stack.resize(n, Site::default());
+    if stack.v.len() < n + 1 {
+        stack.v.resize(n + 1, 0);
+        stack.h.resize(n + 1, 0);
     }
-    let st = &mut stack[..n];
-    let q0 = first as i64;
-    // st[..=k] is the envelope; (tv, th) = st[k] and, when k > 0, (bv, bh) = st[k − 1]
-    let (mut tv, mut th) = (q0, f[first].value().unwrap_or(0) + q0 * q0);
-    let (mut bv, mut bh) = (0i64, 0i64);
-    st[0] = Site { v: tv, h: th };
+    let (sv, sh) = (&mut stack.v[..n + 1], &mut stack.h[..n + 1]);
+    sv[0] = first as i64;
+    sh[0] = f[first].value().unwrap_or(0) + sv[0] * sv[0];
+    // sv/sh[..=k] is the envelope
     let mut k = 0usize;
-    for (q, s) in f.iter().enumerate().skip(first + 1) {
-        let Some(fq) = s.value() else { continue };
-        // A site at least as high as both (finite) neighbours is beaten by the left one at every
-        // q < its own position and by the right one at every q > it (for q ≤ p − 1,
-        // (q − p)² + f_p − (q − p + 1)² − f_{p−1} = 2(p − q) − 1 + f_p − f_{p−1} > 0), so it only
-        // matters at q = p, which the evaluation covers with min(·, f[q]).
-        if let (Some(a), Some(b)) = (f[q - 1].value(), f.get(q + 1).and_then(|s| s.value()))
-            && fq >= a
-            && fq >= b
-        {
+    for q in first + 1..n {
+        let Some(fq) = f[q].value() else { continue };
+        // A site at least as high as both neighbours is beaten by the left one at every q < its own
+        // position and by the right one at every q > it (for q ≤ p − 1, (q − p)² + f_p − (q − p + 1)²
+        // − f_{p−1} = 2(p − q) − 1 + f_p − f_{p−1} > 0), so it only matters at q = p, which the
+        // evaluation covers with min(·, f[q]). (+∞ neighbours compare as larger than any finite site.)
+        if q + 1 < n && f[q].not_below(f[q - 1]) && f[q].not_below(f[q + 1]) {
             continue;
         }
         let qi = q as i64;
         let hq = fq + qi * qi;
-        // pop the top while the new parabola meets it at or before where the top starts:
+        // pop the top while the new parabola is below it where the top starts:
         // (hq − th) / 2(q − tv) ≤ (th − bh) / 2(tv − bv); the first parabola is never popped
-        while k > 0 && (hq - th) * (tv - bv) <= (th - bh) * (qi - tv) {
-            k -= 1;
-            (tv, th) = (bv, bh);
-            if k > 0 {
-                let b = st[k - 1];
-                (bv, bh) = (b.v, b.h);
+        while k > 0 {
+            let (tv, th, bv, bh) = (sv[k], sh[k], sv[k - 1], sh[k - 1]);
+            if (hq - th) * (tv - bv) > (th - bh) * (qi - tv) {
+                break;
             }
+            k -= 1;
         }
         k += 1;
-        if let Some(slot) = st.get_mut(k) {
-            *slot = Site { v: qi, h: hq };
-        }
-        (bv, bh) = (tv, th);
-        (tv, th) = (qi, hq);
+        sv[k] = qi;
+        sh[k] = hq;
     }
-    // Evaluation, one forward sweep: parabola j covers q up to where parabola j + 1 starts, zn / zd
-    // (1 / 0 = +∞ past the last).
-    let boundary = |a: Site, b: Site| (b.h - a.h, 2 * (b.v - a.v));
+    // sentinel: a parabola that never starts (0 · q > 1 is never true)
+    sv[k + 1] = sv[k];
+    sh[k + 1] = sh[k] + 1;
+    // Evaluation: parabola j covers the q with 2q(v_{j+1} − v_j) ≤ h_{j+1} − h_j.
     let mut j = 0usize;
-    let mut cur = st[0];
-    let (mut zn, mut zd) = if k > 0 { boundary(cur, st[1]) } else { (1, 0) };
-    let mut fp = cur.h - cur.v * cur.v;
-    for (q, (o, s)) in out.iter_mut().zip(f).enumerate() {
+    let (mut cv, mut ch) = (sv[0], sh[0]);
+    let (mut dv, mut dh) = (2 * (sv[1] - cv), sh[1] - ch);
+    for (q, o) in out.iter_mut().enumerate() {
         let qi = q as i64;
-        while zn < qi * zd {
+        while qi * dv > dh {
             j += 1;
-            cur = st[j.min(n - 1)];
-            fp = cur.h - cur.v * cur.v;
-            (zn, zd) = if j < k {
-                boundary(cur, st[(j + 1).min(n - 1)])
-            } else {
-                (1, 0)
-            };
+            (cv, ch) = (sv[j], sh[j]);
+            (dv, dh) = (2 * (sv[j + 1] - cv), sh[j + 1] - ch);
         }
-        let d = qi - cur.v;
-        let own = s.value().unwrap_or(i64::MAX);
-        *o = T::finish((d * d + fp).min(own));
+        // (q − v)² + f(v) = q (q − 2v) + h
+        *o = T::finish(qi * (qi - 2 * cv) + ch);
+    }
+    // the skipped sites, each at its own position (a separate pass, so it vectorises)
+    for (o, s) in out.iter_mut().zip(f) {
+        *o = (*o).min(s.own());
     }
 }
 
@@ -175,27 +191,14 @@ pub fn edt_squared(
     g.clear();
     g.extend((0..nx * ny).map(|i| if is_feature(i) { 0 } else { FAR }));
     column_pass(nx, ny, &mut g);
-    row_pass(nx, ny, &g, out, &mut scratch.sites);
+    row_pass(nx, ny, &g, out, &mut scratch.stack);
     scratch.g = g;
-}
-
-/// Pass 1 from a class grid: `g` = 0 on the cells whose class satisfies `feature`, FAR elsewhere, then
-/// the column sweeps. Branch-free over contiguous rows of u16, so it vectorises.
-fn column_pass_classes(
-    nx: usize,
-    ny: usize,
-    cls: &[u8],
-    feature: impl Fn(u8) -> bool,
-    g: &mut Vec<u16>,
-) {
-    g.clear();
-    g.extend(cls.iter().map(|&c| if feature(c) { 0 } else { FAR }));
-    column_pass(nx, ny, g);
 }
 
 /// Pass 1 along x for all y at once: in place, `g` (0 on features, FAR elsewhere) becomes the distance
 /// in cells to the nearest feature of the same y, FAR when there is none. A forward and a backward
 /// sweep over contiguous rows with saturating u16 adds.
+#[inline]
 fn column_pass(nx: usize, ny: usize, g: &mut [u16]) {
     if ny == 0 || g.len() < nx * ny {
         return;
@@ -217,7 +220,7 @@ fn column_pass(nx: usize, ny: usize, g: &mut [u16]) {
 }
 
 /// Pass 2: the lower envelope along y, row by row, into `out` (resized to `nx · ny`).
-fn row_pass(nx: usize, ny: usize, g: &[u16], out: &mut Vec<u32>, sites: &mut Vec<Site>) {
+fn row_pass(nx: usize, ny: usize, g: &[u16], out: &mut Vec<u32>, stack: &mut Envelope) {
     let len = nx * ny;
     out.clear();
     out.resize(len, NO_FEATURE);
@@ -225,7 +228,7 @@ fn row_pass(nx: usize, ny: usize, g: &[u16], out: &mut Vec<u32>, sites: &mut Vec
         return;
     }
     for (grow, orow) in g[..len].chunks_exact(ny).zip(out.chunks_exact_mut(ny)) {
-        lower_envelope(grow, orow, sites);
+        lower_envelope(grow, orow, stack);
     }
 }
 
@@ -292,44 +295,83 @@ pub fn signed_esdf_into(
     scratch: &mut EdtScratch,
     out: &mut Esdf,
 ) {
+    crate::simd::signed_esdf(classes, policy, scratch, out)
+}
+
+/// The body of [`signed_esdf_into`] (dispatched by `simd.rs`: its vector passes, the pass-1 sweeps and
+/// the conversion to metres, run twice as wide with AVX2).
+#[inline(always)]
+pub(crate) fn signed_esdf_kernel(
+    classes: &ClassGrid,
+    policy: UnknownPolicy,
+    scratch: &mut EdtScratch,
+    out: &mut Esdf,
+) {
     let spec = classes.spec;
     out.spec = spec;
-    out.data.clear();
     let diag = diagonal(&spec);
     if classes.data.len() != spec.len() || spec.nx > MAX_SIDE || spec.ny > MAX_SIDE {
+        out.data.clear();
         out.data.resize(spec.len(), -diag);
         return;
     }
     let (nx, ny) = (spec.nx, spec.ny);
-    let cls = &classes.data[..];
+    let len = nx * ny;
+    // every cell is written below: reuse the output's memory as it is when the size matches
+    out.data.resize(len, 0.0);
+    if len == 0 {
+        return;
+    }
+    let cls = &classes.data[..len];
     let free = CellClass::Free as u8;
     let occ = CellClass::Occupied as u8;
-    let mut g = std::mem::take(&mut scratch.g);
-    let mut d_pos = std::mem::take(&mut scratch.d_pos);
-    let mut d_neg = std::mem::take(&mut scratch.d_neg);
+    // pass 1 of both sides: features of the positive side (per policy) and of the negative side (free)
+    let (g_pos, g_neg) = (&mut scratch.g, &mut scratch.g_neg);
+    g_pos.clear();
+    g_neg.clear();
     match policy {
-        UnknownPolicy::Paper => column_pass_classes(nx, ny, cls, |c| c == occ, &mut g),
-        UnknownPolicy::UnknownIsObstacle => column_pass_classes(nx, ny, cls, |c| c != free, &mut g),
+        UnknownPolicy::Paper => g_pos.extend(cls.iter().map(|&c| if c == occ { 0 } else { FAR })),
+        UnknownPolicy::UnknownIsObstacle => {
+            g_pos.extend(cls.iter().map(|&c| if c != free { 0 } else { FAR }))
+        }
     }
-    row_pass(nx, ny, &g, &mut d_pos, &mut scratch.sites);
-    column_pass_classes(nx, ny, cls, |c| c == free, &mut g);
-    row_pass(nx, ny, &g, &mut d_neg, &mut scratch.sites);
+    g_neg.extend(cls.iter().map(|&c| if c == free { 0 } else { FAR }));
+    column_pass(nx, ny, g_pos);
+    column_pass(nx, ny, g_neg);
+    // pass 2 row by row into two row buffers, then the signed metres of the row
+    let (d_pos, d_neg) = (&mut scratch.d_pos, &mut scratch.d_neg);
+    d_pos.clear();
+    d_pos.resize(ny, NO_FEATURE);
+    d_neg.clear();
+    d_neg.resize(ny, NO_FEATURE);
     let res = spec.resolution as f64;
-    out.data.extend(
-        cls.iter()
-            .zip(d_pos.iter().zip(&d_neg))
-            .map(|(&c, (&dp, &dn))| {
-                let is_free = c == free;
-                let d = if is_free { dp } else { dn };
-                let mag = if d == NO_FEATURE {
-                    diag
-                } else {
-                    ((d as f64).sqrt() * res) as f32
-                };
-                if is_free { mag } else { -mag }
-            }),
-    );
-    scratch.g = g;
-    scratch.d_pos = d_pos;
-    scratch.d_neg = d_neg;
+    for (((crow, orow), gp), gn) in cls
+        .chunks_exact(ny)
+        .zip(out.data.chunks_exact_mut(ny))
+        .zip(g_pos.chunks_exact(ny))
+        .zip(g_neg.chunks_exact(ny))
+    {
+        let n_free = crow.iter().map(|&c| (c == free) as usize).sum::<usize>();
+        // a side with no query cell in this row needs no envelope
+        if n_free > 0 {
+            lower_envelope(gp, d_pos, &mut scratch.stack);
+        }
+        if n_free < ny {
+            lower_envelope(gn, d_neg, &mut scratch.stack);
+        }
+        for ((o, &c), (&dp, &dn)) in orow
+            .iter_mut()
+            .zip(crow)
+            .zip(d_pos.iter().zip(d_neg.iter()))
+        {
+            let is_free = c == free;
+            let d = if is_free { dp } else { dn };
+            let mag = if d == NO_FEATURE {
+                diag
+            } else {
+                ((d as f64).sqrt() * res) as f32
+            };
+            *o = if is_free { mag } else { -mag };
+        }
+    }
 }

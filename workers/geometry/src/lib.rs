@@ -12,6 +12,11 @@
 //!   turns the intervals into coverage, and every Cartesian cell reads its polar bin through a cached
 //!   lookup table. The ESDF is the exact Felzenszwalb–Huttenlocher lower-envelope EDT (two 1-D passes, integer
 //!   arithmetic), run once per side.
+//! - **One gather, vector kernels.** The plane fit compacts the valid points into structure-of-arrays
+//!   scratch once; RANSAC scoring, the least-squares moments and the visibility pass all stream over
+//!   those arrays in branch-free 8-lane loops, dispatched at run time to an AVX2 build where the CPU has
+//!   it (`simd.rs`, the crate's only `unsafe`). The AVX2 build runs the same IEEE operations in the same
+//!   order (no FMA), so results are bit-identical on every x86-64 machine.
 //! - **Pure and deterministic.** No IO, no threads, no global RNG: RANSAC draws from a counter-based
 //!   splitmix64 stream keyed by the caller's `seed`; the caller owns a [`GeometryScratch`] so the per-point
 //!   loops never allocate. A degenerate scene is a typed [`GeometryReject`], never a panic.
@@ -23,6 +28,7 @@ mod level;
 mod params;
 mod plane;
 mod rng;
+mod simd;
 mod types;
 
 pub use bev::{BevOccupancy, Visibility, bev_occupancy, visibility};
@@ -163,8 +169,9 @@ pub fn process_frame(
     let plane = plane::fit_ground_plane_with(pm, &params.ransac, seed, &mut scratch.plane)?;
     let t1 = Instant::now();
     let leveling = level(&plane, &params.level)?;
+    // the plane fit left the valid points of `pm` in its scratch: visibility reads them from there
     let vis = bev::visibility_with(
-        pm,
+        scratch.plane.valid(),
         &leveling,
         &params.bev,
         &params.visibility,

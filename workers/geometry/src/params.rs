@@ -31,6 +31,11 @@ pub const DEFAULT_BELOW_MARGIN_M: f64 = 0.12;
 /// A plane with more than this fraction of the scored points clearly below it is not the floor (it is a
 /// table top or a step above the real floor). 2 % uniform outliers put ≈ 1 % below any plane.
 pub const DEFAULT_MAX_BELOW_FRACTION: f64 = 0.04;
+/// Smallest fraction of the refined floor's inliers that lie within half the inlier threshold. Depth
+/// noise concentrates a surface's residuals near the plane (≥ 0.72 for Gaussian noise up to half the
+/// threshold), while a plane slicing through structure — a tilted plane cutting people and walls near
+/// the bottom of the image, which can out-vote a small far floor — fills the band evenly (0.5).
+pub const FLOOR_MIN_CORE_FRACTION: f64 = 0.6;
 /// Fewer valid points than this and no plane is attempted.
 pub const DEFAULT_MIN_VALID_POINTS: usize = 500;
 

@@ -7,7 +7,10 @@
 //! what makes the lowest plane win: a table top or a step with the real floor visible around it has that
 //! floor below it. Among floor-like hypotheses the most inliers win; the winner is refined by
 //! least squares (smallest eigenvector of the inliers' covariance) over the full map, `refine_iterations`
-//! times.
+//! times. The refined plane must still be floor-like, and its inliers must concentrate near it
+//! ([`crate::FLOOR_MIN_CORE_FRACTION`]): a tilted plane slicing through people and walls near the
+//! bottom of the image can out-vote a small, far floor that RANSAC never sampled, and is recognised by
+//! residuals that fill the threshold band evenly.
 
 use crate::rng::Stream;
 use crate::{GeometryParams, GeometryReject, GeometryScratch, GroundPlane, PointMap, RansacParams};
@@ -157,11 +160,11 @@ pub(crate) fn fit_ground_plane_with(
     let thr = params.inlier_threshold;
     let mut band = thr;
     let sample = (&s.sx[..], &s.sy[..], &s.sz[..]);
-    let full = (&s.xs[..], &s.ys[..], &s.zs[..]);
+    let full = s.valid();
     let passes = std::iter::repeat_n(sample, SUBSAMPLE_REFINE_PASSES)
         .chain(std::iter::repeat_n(full, params.refine_iterations));
     for (xs, ys, zs) in passes {
-        let mom = moments(xs, ys, zs, &n, d, band);
+        let mom = crate::simd::moments(xs, ys, zs, &n, d, band);
         match mom.refit(&n) {
             Some((n2, d2, lambda_min)) => {
                 (n, d) = (n2, d2);
@@ -170,7 +173,8 @@ pub(crate) fn fit_ground_plane_with(
             None => break,
         }
     }
-    let fin = moments(&s.xs, &s.ys, &s.zs, &n, d, thr);
+    let (xs, ys, zs) = s.valid();
+    let fin = crate::simd::inlier_residuals(xs, ys, zs, &n, d, thr);
     let tilt_deg = (-n[1]).clamp(-1.0, 1.0).acos().to_degrees();
     let inlier_ratio = fin.count as f64 / n_valid as f64;
     if !geometry_ok(&n, d, params) {
@@ -187,6 +191,19 @@ pub(crate) fn fit_ground_plane_with(
             best_inliers: fin.count,
             n_scored: n_valid,
             needed: needed_full,
+        });
+    }
+    // A real surface concentrates its inliers near the plane; a plane cutting through structure (a
+    // tilted slice through people and walls) has residuals spread evenly over the band, half of them
+    // in its outer half.
+    let core_fraction = fin.core as f64 / fin.count as f64;
+    if core_fraction < crate::FLOOR_MIN_CORE_FRACTION {
+        return Err(GeometryReject::NotFloorLike {
+            why: "its inliers spread evenly over the threshold band (a plane cutting through \
+                  structure, not a surface)",
+            tilt_deg,
+            camera_height: d,
+            inlier_ratio,
         });
     }
     Ok(GroundPlane {
@@ -225,44 +242,72 @@ impl PlaneScratch {
     fn point(&self, i: usize) -> [f64; 3] {
         [self.xs[i] as f64, self.ys[i] as f64, self.zs[i] as f64]
     }
+
+    /// The valid points of the last gathered map, as (x, y, z) slices.
+    #[inline]
+    pub(crate) fn valid(&self) -> (&[f32], &[f32], &[f32]) {
+        let n = self
+            .n_valid
+            .min(self.xs.len())
+            .min(self.ys.len())
+            .min(self.zs.len());
+        (&self.xs[..n], &self.ys[..n], &self.zs[..n])
+    }
 }
 
 /// Compacts the valid points into the SoA arrays, branch-free (each point is written, the cursor only
-/// advances past valid ones).
-fn gather_valid(pm: &PointMap, s: &mut PlaneScratch) {
+/// advances past valid ones). The arrays keep `len + 1` slots between calls (only the first `n_valid`
+/// are meaningful), so a frame of an already-seen size writes them without clearing them first.
+pub(crate) fn gather_valid(pm: &PointMap, s: &mut PlaneScratch) {
     let pts = pm.points();
     let n = pts.len();
     for v in [&mut s.xs, &mut s.ys, &mut s.zs] {
-        v.clear();
-        v.resize(n + 1, 0.0);
+        if v.len() != n + 1 {
+            v.clear();
+            v.resize(n + 1, 0.0);
+        }
     }
     // slices of exactly n + 1 and a cursor clamped to n: the compiler drops the bounds checks
     let (xs, ys, zs) = (&mut s.xs[..n + 1], &mut s.ys[..n + 1], &mut s.zs[..n + 1]);
     let mut k = 0usize;
-    match pm.mask() {
+    let mut ok = [0u8; GATHER_CHUNK];
+    for (c, chunk) in pts.chunks(GATHER_CHUNK).enumerate() {
+        // validity of a chunk in one vectorisable pass, then the scalar compaction
+        let m = chunk.len().min(GATHER_CHUNK);
+        let mask = pm
+            .mask()
+            .map(|mk| &mk[c * GATHER_CHUNK..c * GATHER_CHUNK + m]);
+        crate::simd::validity(chunk, mask, &mut ok[..m]);
+        for (p, &v) in chunk.iter().zip(&ok[..m]) {
+            let c = k.min(n);
+            xs[c] = p[0];
+            ys[c] = p[1];
+            zs[c] = p[2];
+            k = c + v as usize;
+        }
+    }
+    s.n_valid = k;
+}
+
+/// Points per validity pass of [`gather_valid`].
+const GATHER_CHUNK: usize = 512;
+
+/// `ok[i]` = 1 where point `i` is valid (all coordinates finite, mask non-zero if there is a mask),
+/// else 0. Branch-free so it vectorises.
+#[inline(always)]
+pub(crate) fn validity(pts: &[[f32; 3]], mask: Option<&[u8]>, ok: &mut [u8]) {
+    match mask {
         Some(mask) => {
-            for (p, &m) in pts.iter().zip(mask) {
-                let c = k.min(n);
-                xs[c] = p[0];
-                ys[c] = p[1];
-                zs[c] = p[2];
-                k = c + ((m != 0) & all_finite(p)) as usize;
+            for ((o, p), &m) in ok.iter_mut().zip(pts).zip(mask) {
+                *o = ((m != 0) & all_finite(p)) as u8;
             }
         }
         None => {
-            for p in pts {
-                let c = k.min(n);
-                xs[c] = p[0];
-                ys[c] = p[1];
-                zs[c] = p[2];
-                k = c + all_finite(p) as usize;
+            for (o, p) in ok.iter_mut().zip(pts) {
+                *o = all_finite(p) as u8;
             }
         }
     }
-    s.xs.truncate(k);
-    s.ys.truncate(k);
-    s.zs.truncate(k);
-    s.n_valid = k;
 }
 
 /// Whether all three coordinates are finite: `x − x` is 0 for finite `x` and NaN otherwise.
@@ -278,9 +323,9 @@ fn draw_subsample(size: usize, seed: u64, s: &mut PlaneScratch) {
     s.sz.clear();
     let n = s.n_valid;
     if n <= size {
-        s.sx.extend_from_slice(&s.xs);
-        s.sy.extend_from_slice(&s.ys);
-        s.sz.extend_from_slice(&s.zs);
+        s.sx.extend_from_slice(&s.xs[..n]);
+        s.sy.extend_from_slice(&s.ys[..n]);
+        s.sz.extend_from_slice(&s.zs[..n]);
         return;
     }
     let mut rng = Stream::new(seed, TAG_SUBSAMPLE);
@@ -320,7 +365,7 @@ fn plane_through(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> Option<([f64; 3], f64
 
 /// [`score`] in blocks of 256 points; `None` as soon as even all the remaining points would not give
 /// more than `cap` inliers.
-fn score_bounded(
+pub(crate) fn score_bounded(
     (xs, ys, zs): (&[f32], &[f32], &[f32]),
     n: &[f64; 3],
     d: f64,
@@ -330,7 +375,7 @@ fn score_bounded(
 ) -> Option<(usize, usize)> {
     const BLOCK: usize = 256;
     let Some(cap) = cap else {
-        return Some(score(xs, ys, zs, n, d, thr, margin));
+        return Some(crate::simd::score(xs, ys, zs, n, d, thr, margin));
     };
     let len = xs.len().min(ys.len()).min(zs.len());
     let (mut inl, mut below, mut left) = (0usize, 0usize, len);
@@ -339,7 +384,7 @@ fn score_bounded(
         .zip(ys[..len].chunks(BLOCK))
         .zip(zs[..len].chunks(BLOCK))
     {
-        let (i, b) = score(bx, by, bz, n, d, thr, margin);
+        let (i, b) = crate::simd::score(bx, by, bz, n, d, thr, margin);
         inl += i;
         below += b;
         left -= bx.len();
@@ -350,8 +395,10 @@ fn score_bounded(
     Some((inl, below))
 }
 
-/// (inliers, clearly-below) counts of plane `(n, d)` over the subsample; branch-free so it vectorises.
-fn score(
+/// (inliers, clearly-below) counts of plane `(n, d)` over the subsample; branch-free in 8 lanes so it
+/// vectorises.
+#[inline(always)]
+pub(crate) fn score(
     xs: &[f32],
     ys: &[f32],
     zs: &[f32],
@@ -365,14 +412,12 @@ fn score(
     let mut inl = [0u32; 8];
     let mut below = [0u32; 8];
     let len = xs.len().min(ys.len()).min(zs.len());
-    let (xs, ys, zs) = (&xs[..len], &ys[..len], &zs[..len]);
-    let chunks = len / 8;
-    for c in 0..chunks {
-        let (x, y, z) = (
-            &xs[c * 8..c * 8 + 8],
-            &ys[c * 8..c * 8 + 8],
-            &zs[c * 8..c * 8 + 8],
-        );
+    let ((cx, tx), (cy, ty), (cz, tz)) = (
+        xs[..len].as_chunks::<8>(),
+        ys[..len].as_chunks::<8>(),
+        zs[..len].as_chunks::<8>(),
+    );
+    for ((x, y), z) in cx.iter().zip(cy).zip(cz) {
         for l in 0..8 {
             let r = nx * x[l] + ny * y[l] + nz * z[l] + d;
             inl[l] += (r.abs() < thr) as u32;
@@ -380,11 +425,11 @@ fn score(
         }
     }
     let (mut ti, mut tb) = (
-        inl.iter().sum::<u32>() as usize,
-        below.iter().sum::<u32>() as usize,
+        inl.iter().map(|&v| v as usize).sum::<usize>(),
+        below.iter().map(|&v| v as usize).sum::<usize>(),
     );
-    for i in chunks * 8..len {
-        let r = nx * xs[i] + ny * ys[i] + nz * zs[i] + d;
+    for ((&x, &y), &z) in tx.iter().zip(ty).zip(tz) {
+        let r = nx * x + ny * y + nz * z + d;
         ti += (r.abs() < thr) as usize;
         tb += (r < margin) as usize;
     }
@@ -393,7 +438,7 @@ fn score(
 
 /// First and second moments of the inliers of a plane, relative to a reference point near them.
 #[derive(Debug, Default)]
-struct Moments {
+pub(crate) struct Moments {
     count: usize,
     reference: [f64; 3],
     /// Σ q, with q = p − reference
@@ -402,6 +447,8 @@ struct Moments {
     s2: [f64; 6],
     /// Σ r² (residuals to the plane the moments were gathered for)
     sum_r2: f64,
+    /// Inliers within half the threshold (only counted by `block_sums::<false>`).
+    core: usize,
 }
 
 impl Moments {
@@ -455,10 +502,20 @@ impl Moments {
 }
 
 /// Moments of all points within `thr` of plane `(n, d)`, relative to the camera's foot on the plane (so
-/// values stay small). Per block of 512 points, one vectorised sweep writes the weighted coordinates to
-/// small arrays, then each sum is an 8-lane f32 dot product over the block, flushed into f64.
-fn moments(xs: &[f32], ys: &[f32], zs: &[f32], n: &[f64; 3], d: f64, thr: f64) -> Moments {
+/// values stay small). Each sum is accumulated in 8 f32 lanes (point `i` of a block goes to lane `i mod
+/// 8`, so the loop vectorises) and flushed into f64 every block of 512 points. `FULL = false` gives only
+/// the inlier counts and Σ r² (the same lanes, so the same bits) and leaves `s1` and `s2` zero.
+#[inline(always)]
+pub(crate) fn block_sums<const FULL: bool>(
+    xs: &[f32],
+    ys: &[f32],
+    zs: &[f32],
+    n: &[f64; 3],
+    d: f64,
+    thr: f64,
+) -> Moments {
     const B: usize = 512;
+    const L: usize = 8;
     let reference = [-d * n[0], -d * n[1], -d * n[2]];
     let (nx, ny, nz) = (n[0] as f32, n[1] as f32, n[2] as f32);
     let (rx, ry, rz) = (
@@ -473,64 +530,114 @@ fn moments(xs: &[f32], ys: &[f32], zs: &[f32], n: &[f64; 3], d: f64, thr: f64) -
     };
     let len = xs.len().min(ys.len()).min(zs.len());
     let (xs, ys, zs) = (&xs[..len], &ys[..len], &zs[..len]);
-    let (mut qx, mut qy, mut qz) = ([0f32; B], [0f32; B], [0f32; B]);
-    let (mut w, mut wx, mut wy, mut wz, mut wr) =
-        ([0f32; B], [0f32; B], [0f32; B], [0f32; B], [0f32; B]);
+    let flush = |a: &[f32; L]| a.iter().map(|&v| v as f64).sum::<f64>();
+    let plane = [nx, ny, nz, rx, ry, rz, thr];
     for ((bx, by), bz) in xs.chunks(B).zip(ys.chunks(B)).zip(zs.chunks(B)) {
-        let m = bx.len();
-        for i in 0..m {
-            let (x, y, z) = (bx[i] - rx, by[i] - ry, bz[i] - rz);
-            let r = nx * x + ny * y + nz * z;
-            let wi = if r.abs() < thr { 1.0 } else { 0.0 };
-            qx[i] = x;
-            qy[i] = y;
-            qz[i] = z;
-            w[i] = wi;
-            wx[i] = wi * x;
-            wy[i] = wi * y;
-            wz[i] = wi * z;
-            wr[i] = wi * r * r;
+        let mut acc = Lanes::default();
+        let ((cx, tx), (cy, ty), (cz, tz)) = (
+            bx.as_chunks::<L>(),
+            by.as_chunks::<L>(),
+            bz.as_chunks::<L>(),
+        );
+        for ((x, y), z) in cx.iter().zip(cy).zip(cz) {
+            acc.add::<FULL>(&plane, x, y, z, L);
         }
-        // a short last block: zero weights past its end
-        for a in [&mut w, &mut wx, &mut wy, &mut wz, &mut wr] {
-            a[m..].fill(0.0);
+        if !tx.is_empty() {
+            // the short tail, zero-padded; the padding lanes are masked out
+            let pad = |t: &[f32]| {
+                let mut a = [0f32; L];
+                let m = t.len().min(L);
+                a[..m].copy_from_slice(&t[..m]);
+                a
+            };
+            acc.add::<FULL>(&plane, &pad(tx), &pad(ty), &pad(tz), tx.len());
         }
-        out.count += lane_sum(&w).round() as usize;
-        out.s1[0] += lane_sum(&wx);
-        out.s1[1] += lane_sum(&wy);
-        out.s1[2] += lane_sum(&wz);
-        out.s2[0] += dot(&wx, &qx);
-        out.s2[1] += dot(&wx, &qy);
-        out.s2[2] += dot(&wx, &qz);
-        out.s2[3] += dot(&wy, &qy);
-        out.s2[4] += dot(&wy, &qz);
-        out.s2[5] += dot(&wz, &qz);
-        out.sum_r2 += lane_sum(&wr);
+        let Lanes {
+            cnt,
+            core,
+            r2,
+            s1x,
+            s1y,
+            s1z,
+            xx,
+            xy,
+            xz,
+            yy,
+            yz,
+            zz,
+        } = acc;
+        out.count += cnt.iter().map(|&c| c as usize).sum::<usize>();
+        out.core += core.iter().map(|&c| c as usize).sum::<usize>();
+        out.sum_r2 += flush(&r2);
+        if FULL {
+            out.s1[0] += flush(&s1x);
+            out.s1[1] += flush(&s1y);
+            out.s1[2] += flush(&s1z);
+            out.s2[0] += flush(&xx);
+            out.s2[1] += flush(&xy);
+            out.s2[2] += flush(&xz);
+            out.s2[3] += flush(&yy);
+            out.s2[4] += flush(&yz);
+            out.s2[5] += flush(&zz);
+        }
     }
     out
 }
 
-/// Σ a over a block in 8 f32 lanes (vectorises), returned in f64; the same lanes and order as
-/// [`dot`] with a vector of ones.
-#[inline]
-fn lane_sum<const B: usize>(a: &[f32; B]) -> f64 {
-    let mut acc = [0f32; 8];
-    for ca in a.chunks_exact(8) {
-        for l in 0..8 {
-            acc[l] += ca[l];
-        }
-    }
-    acc.iter().map(|&v| v as f64).sum()
+/// The per-lane sums of one block of [`block_sums`].
+#[derive(Default)]
+struct Lanes {
+    cnt: [u32; 8],
+    core: [u32; 8],
+    r2: [f32; 8],
+    s1x: [f32; 8],
+    s1y: [f32; 8],
+    s1z: [f32; 8],
+    xx: [f32; 8],
+    xy: [f32; 8],
+    xz: [f32; 8],
+    yy: [f32; 8],
+    yz: [f32; 8],
+    zz: [f32; 8],
 }
 
-/// Σ a·b over a block in 8 f32 lanes (vectorises), returned in f64.
-#[inline]
-fn dot<const B: usize>(a: &[f32; B], b: &[f32; B]) -> f64 {
-    let mut acc = [0f32; 8];
-    for (ca, cb) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+impl Lanes {
+    /// Adds 8 points (the first `m` of them; `plane` = normal, reference point, threshold) lane-wise.
+    #[inline(always)]
+    fn add<const FULL: bool>(
+        &mut self,
+        plane: &[f32; 7],
+        cx: &[f32; 8],
+        cy: &[f32; 8],
+        cz: &[f32; 8],
+        m: usize,
+    ) {
+        let [nx, ny, nz, rx, ry, rz, thr] = *plane;
         for l in 0..8 {
-            acc[l] += ca[l] * cb[l];
+            let (x, y, z) = (cx[l] - rx, cy[l] - ry, cz[l] - rz);
+            let r = nx * x + ny * y + nz * z;
+            let inl = (r.abs() < thr) & (l < m);
+            let (wx, wy, wz, wr) = if inl {
+                (x, y, z, r)
+            } else {
+                (0.0, 0.0, 0.0, 0.0)
+            };
+            self.cnt[l] += inl as u32;
+            if !FULL {
+                self.core[l] += ((r.abs() < 0.5 * thr) & (l < m)) as u32;
+            }
+            self.r2[l] += wr * r;
+            if FULL {
+                self.s1x[l] += wx;
+                self.s1y[l] += wy;
+                self.s1z[l] += wz;
+                self.xx[l] += wx * x;
+                self.xy[l] += wx * y;
+                self.xz[l] += wx * z;
+                self.yy[l] += wy * y;
+                self.yz[l] += wy * z;
+                self.zz[l] += wz * z;
+            }
         }
     }
-    acc.iter().map(|&v| v as f64).sum()
 }

@@ -409,6 +409,52 @@ mod plane {
         }
     }
 
+    /// A plane whose inliers spread evenly over the threshold band (a slice through structure, the
+    /// signature of the tilted planes that cut people and walls) is not a floor, even though it passes
+    /// every other floor test; the same floor with concentrated (Gaussian) noise is accepted.
+    #[test]
+    fn evenly_spread_band_is_not_a_floor() {
+        let scene = Scene::default();
+        let (pts, mask) = scene.render(320, 240, 1);
+        let (n, d) = scene.floor_plane();
+        let mut st = 0x2545_F491_4F6C_DD1Du64;
+        let mut unit = || {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            (st >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // every point displaced along the floor normal by a uniform offset in ±5 cm
+        let slab: Vec<[f32; 3]> = pts
+            .iter()
+            .map(|p| {
+                let u = (unit() - 0.5) * 0.10;
+                [0, 1, 2].map(|k| p[k] + (n[k] * u) as f32)
+            })
+            .collect();
+        match fit(&slab, &mask, 320, 240, 0) {
+            Err(e @ GeometryReject::NotFloorLike { why, .. }) => {
+                assert!(why.contains("evenly"), "{e}");
+                assert_eq!(e.code(), "plane_not_floor");
+            }
+            other => panic!("{other:?}"),
+        }
+        // Gaussian offsets of σ = 1.5 cm along the normal (a quarter of them beyond half the threshold)
+        let gauss: Vec<[f32; 3]> = pts
+            .iter()
+            .map(|p| {
+                let (u1, u2) = (unit().max(1e-300), unit());
+                let g = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos() * 0.015;
+                [0, 1, 2].map(|k| p[k] + (n[k] * g) as f32)
+            })
+            .collect();
+        let p = fit(&gauss, &mask, 320, 240, 0).expect("a noisy floor is a floor");
+        assert!(
+            angle_deg(p.normal, n) < 0.5 && (p.offset - d).abs() < 0.02,
+            "{p:?}"
+        );
+    }
+
     #[test]
     fn deterministic_for_a_seed() {
         let scene = random_scene(5);
@@ -658,15 +704,7 @@ mod level {
                 roll,
                 ..Scene::default()
             };
-            let (n, d) = scene.floor_plane();
-            let plane = GroundPlane {
-                normal: n,
-                offset: d,
-                n_inliers: 0,
-                inlier_ratio: 0.0,
-                rms_residual: 0.0,
-            };
-            let l = level(&plane, &LevelParams::default()).unwrap();
+            let l = level(&scene.ground_plane(), &LevelParams::default()).unwrap();
             assert!((l.camera_height - h).abs() < 1e-12);
             assert!(
                 (l.pitch - pitch).abs() < 1e-9 && (l.roll - roll).abs() < 1e-9,
@@ -882,6 +920,39 @@ mod visibility {
         }
         // and every box footprint seen from the front has occupied cells
         assert!(g.counts.occupied > 50);
+    }
+
+    /// `process_frame` feeds visibility the valid points the plane fit gathered; the public
+    /// `visibility` gathers them itself. Masked-out and non-finite pixels must drop out of both alike.
+    #[test]
+    fn visibility_from_the_plane_scratch_equals_the_public_path() {
+        for seed in 0..3u64 {
+            let scene = Scene::random_indoor(seed);
+            let (mut pts, mut mask) = scene.render(320, 240, seed);
+            for i in (0..pts.len()).step_by(97) {
+                mask[i] = 0;
+            }
+            for i in (0..pts.len()).step_by(101) {
+                pts[i][(i / 101) % 3] = if i % 2 == 0 { f32::INFINITY } else { f32::NAN };
+                mask[i] = 1;
+            }
+            let pm = PointMap::new(320, 240, &pts, Some(&mask)).unwrap();
+            let params = GeometryParams::default();
+            let g = process_frame(&pm, &params, seed, &mut GeometryScratch::default()).unwrap();
+            let v = visibility(
+                &pm,
+                &g.leveling,
+                &params.bev,
+                &params.visibility,
+                &mut GeometryScratch::default(),
+            )
+            .unwrap();
+            assert_eq!(v.classes, g.classes, "seed {seed}");
+            assert_eq!(v.counts, g.counts, "seed {seed}");
+            assert_eq!(v.n_obstacle_points, g.n_obstacle_points, "seed {seed}");
+            let n_valid = (0..pm.len()).filter(|&i| pm.is_valid(i)).count();
+            assert_eq!(g.n_valid, n_valid, "seed {seed}");
+        }
     }
 
     #[test]

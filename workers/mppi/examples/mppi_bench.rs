@@ -1,5 +1,5 @@
 //! Timing and cost distribution on the reference map: `cargo run --release -p vega-mppi --example
-//! mppi_bench -- [REPEATS] [SEEDS] [THREADS] [BACKEND]`. Reads `shared/reference/mppi/data` (walks up from the crate).
+//! mppi_bench -- [REPEATS] [SEEDS|ref] [THREADS] [auto|portable|avx2|avx512]`. Reads `shared/reference/mppi/data` (walks up from the crate).
 use std::time::Instant;
 use vega_mppi::{Backend, EsdfView, MppiParams, NoiseKey, Planner};
 
@@ -16,6 +16,7 @@ fn main() {
     let backend = match args.get(4).map(String::as_str) {
         Some("portable") => Backend::Portable,
         Some("avx2") => Backend::Avx2,
+        Some("avx512") => Backend::Avx512,
         _ => Backend::Auto,
     };
     let mut dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -57,6 +58,8 @@ fn main() {
     let mut planner = Planner::with_backend(MppiParams::default(), backend);
     println!("backend {:?}, threads {threads}", planner.backend());
     pool.install(|| {
+        // FNV-1a over every plan's controls and cost bits: equal fingerprints = bit-identical plans.
+        let mut fingerprint = 0xcbf2_9ce4_8422_2325u64;
         for (i, g) in goals.iter().enumerate() {
             let costs: Vec<String> = (0..seeds)
                 .map(|seed| {
@@ -72,6 +75,14 @@ fn main() {
                             },
                         )
                         .unwrap();
+                    for b in p
+                        .controls
+                        .iter()
+                        .flat_map(|u| u.map(f32::to_bits))
+                        .chain([p.sampled_cost.to_bits()])
+                    {
+                        fingerprint = (fingerprint ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+                    }
                     if ref_seeds {
                         format!(
                             "cost {:.3} reached {} collision_free {} min_clearance {:.3} closest {:.3}",
@@ -84,7 +95,11 @@ fn main() {
                 .collect();
             println!("goal {i}: {}", costs.join(" "));
         }
+        if seeds > 0 {
+            println!("fingerprint {fingerprint:016x}");
+        }
         let mut times = Vec::new();
+        let cpu0 = cpu_ns();
         for _ in 0..repeats {
             for (i, g) in goals.iter().enumerate() {
                 let t0 = Instant::now();
@@ -103,6 +118,10 @@ fn main() {
                 std::hint::black_box(p);
             }
         }
+        let cpu = cpu_ns().zip(cpu0).map(|(b, a)| b.saturating_sub(a));
+        if times.is_empty() {
+            return;
+        }
         times.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let med = times[times.len() / 2];
         println!(
@@ -111,5 +130,22 @@ fn main() {
             times[0] * 1e3,
             MppiParams::default().rollout_steps() as f64 / med
         );
+        if let Some(ns) = cpu {
+            // on a shared machine, CPU time (summed over threads) is steadier than wall time
+            println!(
+                "cpu {:.3} ms/goal (all threads, mean)",
+                ns as f64 * 1e-6 / times.len() as f64
+            );
+        }
     });
+}
+
+/// CPU time of this process so far, summed over its threads (Linux `schedstat`, ns); `None` elsewhere.
+fn cpu_ns() -> Option<u64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
 }

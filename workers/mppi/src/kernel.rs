@@ -1,18 +1,18 @@
 //! The rollout kernel: one block of `BLOCK_SAMPLES` samples, 16 at a time, from noise to cost to the
 //! block's softmin partial sums. Written once, generic over the backend (see `simd`).
 //!
-//! Per 16-sample vector, in two passes over the horizon: phase A draws the counter-based noise
-//! (SplitMix64 of the sample's Weyl state) → Box–Muller → clip, stores the controls and sums the control
-//! terms (no loop-carried chain, so steps overlap); phase B runs the unicycle (the heading carried as
-//! (cos θ, sin θ), rotated each step by the polynomial sincos of ω·Δt), the bilinear ESDF lookup on the
-//! edge-padded grid (AVX-512: 4 gathers of 8 packed (v, v_next) pairs per 16 lanes; elsewhere 4
-//! gathers of the f32 grid) and the goal and clearance terms. The clipped controls are kept in the caller-owned scratch (`BLOCK_SAMPLES × H × 2` f32,
-//! L2-resident) for the block's weighted sums, which are accumulated per lane in sample order (f32, 8
-//! fused terms), then over the 16 lanes in lane order in f64: the same order in every backend and for
-//! every thread count.
+//! Per 16-sample vector, five short passes over the horizon (see `rollout` for why not one): the
+//! counter-based RNG bits (SplitMix64 of the sample's Weyl state); Box–Muller; the clipped controls
+//! (stored) and the control terms; the unicycle (the heading carried as (cos θ, sin θ), rotated each step
+//! by a polynomial sincos of ω·Δt; positions stored); then the goal-distance terms and the bilinear ESDF
+//! lookup, from per-cell coefficients of the edge-padded grid (AVX-512: 4 gathers of 8 packed f32 pairs
+//! per 16 lanes; elsewhere 4 f32 gathers) and three fused multiply-adds. The clipped controls are kept
+//! in the caller-owned scratch (`BLOCK_SAMPLES × H × 2` f32, L2-resident) for the block's weighted sums,
+//! which are accumulated per lane in sample order (f32, 8 fused terms), then over the 16 lanes in a fixed
+//! tree in f64: the same order in every backend and for every thread count.
 
 use crate::math;
-use crate::simd::{GAMMA, LANES, Simd};
+use crate::simd::{GAMMA, GatherGrid, LANES, Simd};
 
 /// Samples per block. Fixed (independent of the thread count) because it fixes the reduction order.
 pub(crate) const BLOCK_SAMPLES: usize = 128;
@@ -22,9 +22,7 @@ pub(crate) const VECS_PER_BLOCK: usize = BLOCK_SAMPLES / LANES;
 /// Everything a block needs, in f32 for the hot loop.
 pub(crate) struct Ctx<'a> {
     /// The ESDF padded with a one-cell border (`planner::pad_grid`), row stride `stride = ny + 2`.
-    pub esdf: &'a [f32],
-    /// `(esdf[b], esdf[b + 1])` per padded cell (`simd::pair_grid`).
-    pub pairs: &'a [u64],
+    pub grid: GatherGrid<'a>,
     pub nx: i32,
     pub ny: i32,
     pub stride: i32,
@@ -58,6 +56,8 @@ pub(crate) struct Ctx<'a> {
     pub inv_lambda: f32,
     /// `max(|ω_min|, |ω_max|)·Δt ≤ 0.78 < π/4`: the per-step turn needs no range reduction.
     pub small_turn: bool,
+    /// `max(|ω_min|, |ω_max|)·Δt ≤ 0.25` (the paper's bounds give 0.125): the short Taylor sincos.
+    pub tiny_turn: bool,
     /// Per-iteration RNG key (see `rng::iteration_key`).
     pub key: u64,
 }
@@ -66,9 +66,11 @@ pub(crate) struct Ctx<'a> {
 pub(crate) struct BlockScratch {
     ctrl_v: Vec<[f32; LANES]>,
     ctrl_w: Vec<[f32; LANES]>,
+    /// One vector's positions over the horizon (phase B's two passes).
+    pos_x: Vec<[f32; LANES]>,
+    pos_y: Vec<[f32; LANES]>,
     cost: [[f32; LANES]; VECS_PER_BLOCK],
     weight: [[f32; LANES]; VECS_PER_BLOCK],
-    lanes: [f64; LANES],
 }
 
 impl BlockScratch {
@@ -76,9 +78,10 @@ impl BlockScratch {
         BlockScratch {
             ctrl_v: vec![[0.0; LANES]; VECS_PER_BLOCK * horizon],
             ctrl_w: vec![[0.0; LANES]; VECS_PER_BLOCK * horizon],
+            pos_x: vec![[0.0; LANES]; horizon],
+            pos_y: vec![[0.0; LANES]; horizon],
             cost: [[0.0; LANES]; VECS_PER_BLOCK],
             weight: [[0.0; LANES]; VECS_PER_BLOCK],
-            lanes: [0.0; LANES],
         }
     }
     pub(crate) fn horizon(&self) -> usize {
@@ -112,16 +115,6 @@ impl BlockResult {
     }
 }
 
-/// Sum of the 16 lanes, lane 0 first.
-#[inline(always)]
-fn lane_sum(a: &[f64; LANES]) -> f64 {
-    let mut s = 0.0;
-    for &x in a {
-        s += x;
-    }
-    s
-}
-
 /// Roll out block `block` and fill `out`. Requires `sc.horizon() == ctx.horizon` and result vectors of
 /// length `ctx.horizon` (the planner sizes them before the first iteration).
 #[inline(always)]
@@ -134,24 +127,24 @@ pub(crate) fn run_block<S: Simd>(
 ) {
     let h = ctx.horizon;
     let first = block * BLOCK_SAMPLES;
-    for jp in (0..VECS_PER_BLOCK).step_by(PAIR) {
-        let range = jp * h..(jp + PAIR) * h;
-        let costs = rollout(
+    for j in 0..VECS_PER_BLOCK {
+        let range = j * h..(j + 1) * h;
+        let mut cost = rollout(
             s,
             ctx,
-            first + jp * LANES,
+            first + j * LANES,
             &mut sc.ctrl_v[range.clone()],
             &mut sc.ctrl_w[range],
+            &mut sc.pos_x,
+            &mut sc.pos_y,
         );
-        for (k, mut cost) in costs.into_iter().enumerate() {
-            let s0 = first + (jp + k) * LANES;
-            for (i, c) in cost.iter_mut().enumerate() {
-                if s0 + i >= ctx.samples {
-                    *c = f32::INFINITY;
-                }
+        let s0 = first + j * LANES;
+        for (i, c) in cost.iter_mut().enumerate() {
+            if s0 + i >= ctx.samples {
+                *c = f32::INFINITY;
             }
-            sc.cost[jp + k] = cost;
         }
+        sc.cost[j] = cost;
     }
 
     // The block's best sample: the first lowest cost in sample order.
@@ -181,7 +174,7 @@ pub(crate) fn run_block<S: Simd>(
     }
 
     // Weights relative to the block minimum (f32 polynomial exp). Per lane, the block's 8 products
-    // w·u are accumulated in f32 (fused), then widened and summed over the lanes and blocks in f64.
+    // w·u are accumulated in f32 (fused), then widened and summed over the lanes (fixed tree) and blocks in f64.
     let mb = s.splat(best);
     let il = s.splat(ctx.inv_lambda);
     let mut wsum = s.splat(0.0);
@@ -190,8 +183,7 @@ pub(crate) fn run_block<S: Simd>(
         s.store(w, &mut sc.weight[j]);
         wsum = s.add(wsum, w);
     }
-    s.dstore(s.widen(wsum), &mut sc.lanes);
-    out.sum_w = lane_sum(&sc.lanes);
+    out.sum_w = s.hsum(s.widen(wsum));
 
     for t in 0..h {
         let mut av = s.splat(0.0);
@@ -201,19 +193,19 @@ pub(crate) fn run_block<S: Simd>(
             av = s.fma(w, s.load(&sc.ctrl_v[j * h + t]), av);
             aw = s.fma(w, s.load(&sc.ctrl_w[j * h + t]), aw);
         }
-        s.dstore(s.widen(av), &mut sc.lanes);
-        out.sum_v[t] = lane_sum(&sc.lanes);
-        s.dstore(s.widen(aw), &mut sc.lanes);
-        out.sum_om[t] = lane_sum(&sc.lanes);
+        out.sum_v[t] = s.hsum(s.widen(av));
+        out.sum_om[t] = s.hsum(s.widen(aw));
     }
 }
 
-/// Vectors rolled out together in phase B. 2 (interleaved for instruction-level parallelism) measured
-/// ~5% slower than 1 on AVX-512 (register spills): the loop is throughput-bound, not latency-bound.
-const PAIR: usize = 1;
-
-/// Roll out the `PAIR` vectors of samples `s0 .. s0 + 16·PAIR` (controls at `cv/cw[k·h ..]`) and return
-/// their costs.
+/// Roll out the 16 samples `s0 .. s0 + 16` (controls stored to `cv`/`cw`, positions to `px`/`py`) and
+/// return their costs.
+///
+/// Each phase is split into passes over the horizon whose steps are independent (or carry only a short
+/// chain): a single pass per phase has a per-step dependency chain of 100–150 cycles (RNG → log → sqrt →
+/// clip; position → cell index → gather → interpolation), longer than the out-of-order window can
+/// overlap, so the core would wait on latency instead of issuing. Splitting the passes (through
+/// L1-resident scratch) changes no operation and no accumulation order, so the bits are the same.
 #[inline(always)]
 fn rollout<S: Simd>(
     s: S,
@@ -221,40 +213,39 @@ fn rollout<S: Simd>(
     s0: usize,
     cv: &mut [[f32; LANES]],
     cw: &mut [[f32; LANES]],
-) -> [[f32; LANES]; PAIR] {
-    let h = ctx.horizon;
-    let zero = s.splat(0.0);
-    let mut sum_u2 = [zero; PAIR];
-    let mut sum_du2 = [zero; PAIR];
-    for k in 0..PAIR {
-        let r = k * h..(k + 1) * h;
-        (sum_u2[k], sum_du2[k]) = phase_a(s, ctx, s0 + k * LANES, &mut cv[r.clone()], &mut cw[r]);
-    }
+    px: &mut [[f32; LANES]],
+    py: &mut [[f32; LANES]],
+) -> [f32; LANES] {
+    let (sum_u2, sum_du2) = phase_a(s, ctx, s0, cv, cw);
     // The heading enters only through (cos θ, sin θ), carried by rotation; the per-step turn ω·Δt is at
     // most π/4 with the paper's bounds (0.125 rad), where the polynomial needs no range reduction.
-    let terms = if ctx.small_turn {
-        phase_b::<S, true>(s, ctx, cv, cw)
+    if ctx.tiny_turn {
+        dynamics::<S, TURN_TINY>(s, ctx, cv, cw, px, py);
+    } else if ctx.small_turn {
+        dynamics::<S, TURN_SMALL>(s, ctx, cv, cw, px, py);
     } else {
-        phase_b::<S, false>(s, ctx, cv, cw)
-    };
-    let mut out = [[0.0f32; LANES]; PAIR];
-    for k in 0..PAIR {
-        let t = &terms[k];
-        let mut j = s.mul(s.splat(ctx.c_term), t.d2);
-        j = s.fma(s.splat(ctx.c_min), t.min_d2, j);
-        j = s.fma(s.splat(ctx.c_run), t.sum_d, j);
-        j = s.fma(s.splat(ctx.c_clear), t.sum_pen, j);
-        j = s.fma(s.splat(ctx.c_coll), t.n_coll, j);
-        j = s.fma(s.splat(ctx.c_ctrl), sum_u2[k], j);
-        j = s.fma(s.splat(ctx.c_smooth), sum_du2[k], j);
-        s.store(j, &mut out[k]);
+        dynamics::<S, TURN_ANY>(s, ctx, cv, cw, px, py);
     }
+    let o = if ctx.small_grid {
+        clearance::<S, true>(s, ctx, px, py)
+    } else {
+        clearance::<S, false>(s, ctx, px, py)
+    };
+    let mut j = s.mul(s.splat(ctx.c_term), o.d2);
+    j = s.fma(s.splat(ctx.c_min), o.min_d2, j);
+    j = s.fma(s.splat(ctx.c_run), o.sum_d, j);
+    j = s.fma(s.splat(ctx.c_clear), o.sum_pen, j);
+    j = s.fma(s.splat(ctx.c_coll), o.n_coll, j);
+    j = s.fma(s.splat(ctx.c_ctrl), sum_u2, j);
+    j = s.fma(s.splat(ctx.c_smooth), sum_du2, j);
+    let mut out = [0.0f32; LANES];
+    s.store(j, &mut out);
     out
 }
 
 /// Phase A for samples `s0 .. s0 + 16`: noise, clipped controls (stored) and the control terms
-/// `(Σ‖u_t‖², Σ‖u_{t+1} − u_t‖²)`. No loop-carried dependency except the RNG states and the previous
-/// control, so the out-of-order core overlaps many steps.
+/// `(Σ‖u_t‖², Σ‖u_{t+1} − u_t‖²)`. Pass 1 draws the RNG bits of every step (parked in `cv`/`cw` as
+/// raw bits), pass 2 turns them into standard normals (in place), pass 3 into clipped controls.
 #[inline(always)]
 fn phase_a<S: Simd>(
     s: S,
@@ -264,6 +255,8 @@ fn phase_a<S: Simd>(
     cw: &mut [[f32; LANES]],
 ) -> (S::F, S::F) {
     let h = ctx.horizon;
+    let (cv, cw) = (&mut cv[..h], &mut cw[..h]);
+    let (nom_v, nom_w) = (&ctx.nominal_v[..h], &ctx.nominal_w[..h]);
     // Sample k's Weyl state starts at key + k·H·γ; step t uses state + (t + 1)·γ, i.e. counter k·H + t.
     let mut st = [0u64; LANES];
     for (i, v) in st.iter_mut().enumerate() {
@@ -272,6 +265,12 @@ fn phase_a<S: Simd>(
             .wrapping_add(((s0 + i) as u64).wrapping_mul(h as u64).wrapping_mul(GAMMA));
     }
     let mut rng = s.rng_load(&st);
+    for (bv, bw) in cv.iter_mut().zip(cw.iter_mut()) {
+        let (b23, b24) = s.rng_next(&mut rng);
+        s.store(s.bits_f(b23), bv);
+        s.store(s.bits_f(b24), bw);
+    }
+
     let zero = s.splat(0.0);
     let std_v = s.splat(ctx.std_v);
     let std_w = s.splat(ctx.std_w);
@@ -281,17 +280,15 @@ fn phase_a<S: Simd>(
     let mut sum_du2 = zero;
     let mut pv = zero;
     let mut pw = zero;
+    for (zv, zw) in cv.iter_mut().zip(cw.iter_mut()) {
+        let (nv, nw) = math::gaussian(s, s.to_bits(s.load(zv)), s.to_bits(s.load(zw)));
+        s.store(nv, zv);
+        s.store(nw, zw);
+    }
     for t in 0..h {
-        let (b23, b24) = s.rng_next(&mut rng);
-        let (nv, nw) = math::gaussian(s, b23, b24);
-        let v = s.min(
-            s.max(s.fma(std_v, nv, s.splat(ctx.nominal_v[t])), v_min),
-            v_max,
-        );
-        let w = s.min(
-            s.max(s.fma(std_w, nw, s.splat(ctx.nominal_w[t])), w_min),
-            w_max,
-        );
+        let (nv, nw) = (s.load(&cv[t]), s.load(&cw[t]));
+        let v = s.min(s.max(s.fma(std_v, nv, s.splat(nom_v[t])), v_min), v_max);
+        let w = s.min(s.max(s.fma(std_w, nw, s.splat(nom_w[t])), w_min), w_max);
         s.store(v, &mut cv[t]);
         s.store(w, &mut cw[t]);
         sum_u2 = s.add(sum_u2, s.fma(v, v, s.mul(w, w)));
@@ -306,8 +303,59 @@ fn phase_a<S: Simd>(
     (sum_u2, sum_du2)
 }
 
-/// Per-vector state terms of phase B.
+/// Which sincos the dynamics use for the per-step turn ω·Δt: `|ω·Δt| ≤ 0.25`, `≤ π/4`, any.
+const TURN_TINY: u8 = 0;
+const TURN_SMALL: u8 = 1;
+const TURN_ANY: u8 = 2;
+
+/// Phase B, pass 1: the unicycle, positions stored to `px`/`py` (only the heading rotation and the
+/// position sums are carried from step to step, a short chain).
+#[inline(always)]
+fn dynamics<S: Simd, const TURN: u8>(
+    s: S,
+    ctx: &Ctx<'_>,
+    cv: &[[f32; LANES]],
+    cw: &[[f32; LANES]],
+    px: &mut [[f32; LANES]],
+    py: &mut [[f32; LANES]],
+) {
+    let h = ctx.horizon;
+    let (cv, cw, px, py) = (&cv[..h], &cw[..h], &mut px[..h], &mut py[..h]);
+    let zero = s.splat(0.0);
+    let dt = s.splat(ctx.dt);
+    let neg_dt = s.splat(-ctx.dt);
+    let mut x = zero;
+    let mut y = zero;
+    // (cos θ, sin θ) of the heading before the step; θ_0 = 0.
+    let mut cth = s.splat(1.0);
+    let mut sth = zero;
+    for t in 0..h {
+        let v = s.load(&cv[t]);
+        let w = s.load(&cw[t]);
+        // unicycle step: position with the heading before the step, then the heading turned by
+        // ω·Δt as a rotation of (cos θ, sin θ) (the wrap of θ to [−π, π) leaves both unchanged).
+        let vdt = s.mul(v, dt);
+        x = s.fma(vdt, cth, x);
+        y = s.fma(vdt, sth, y);
+        s.store(x, &mut px[t]);
+        s.store(y, &mut py[t]);
+        let turn = s.mul(w, neg_dt);
+        let (nsa, ca) = match TURN {
+            TURN_TINY => math::sincos_tiny(s, turn),
+            TURN_SMALL => math::sincos_poly(s, turn),
+            _ => math::sincos(s, turn),
+        };
+        // sin(−a) = −sin a: c' = c·cos a − s·sin a, s' = s·cos a + c·sin a (the latter as
+        // s·cos a − c·sin(−a), one fused negative multiply-add)
+        let c_new = s.fma(cth, ca, s.mul(sth, nsa));
+        sth = s.fnma(cth, nsa, s.mul(sth, ca));
+        cth = c_new;
+    }
+}
+
+/// State terms of one vector of rollouts.
 struct Terms<F> {
+    /// Squared distance to the goal after the last step.
     d2: F,
     sum_d: F,
     min_d2: F,
@@ -315,21 +363,23 @@ struct Terms<F> {
     n_coll: F,
 }
 
-/// Phase B for `PAIR` vectors at once: dynamics, goal distance and ESDF terms.
+/// Phase B, pass 2, over the stored positions: the goal-distance terms and the ESDF terms
+/// `(Σ max(m_safe − c_t, 0)², #collisions)`. (The goal distance's square root sits here rather than in
+/// the dynamics pass, where the divider would bound the step rate; here it overlaps the gathers.)
 #[inline(always)]
-fn phase_b<S: Simd, const SMALL_TURN: bool>(
+fn clearance<S: Simd, const SMALL_GRID: bool>(
     s: S,
     ctx: &Ctx<'_>,
-    cv: &[[f32; LANES]],
-    cw: &[[f32; LANES]],
-) -> [Terms<S::F>; PAIR] {
+    px: &[[f32; LANES]],
+    py: &[[f32; LANES]],
+) -> Terms<S::F> {
     let h = ctx.horizon;
+    let (px, py) = (&px[..h], &py[..h]);
     let zero = s.splat(0.0);
     let one = s.splat(1.0);
-    let dt = s.splat(ctx.dt);
-    let neg_dt = s.splat(-ctx.dt);
-    let (gx, gy) = (s.splat(ctx.gx), s.splat(ctx.gy));
-    let (x0, y0) = (s.splat(ctx.x0), s.splat(ctx.y0));
+    // index coordinate fx = (x − x0)/res + 1/2, as one fused multiply-add
+    let off_x = s.splat(0.5 - ctx.x0 * ctx.inv_res);
+    let off_y = s.splat(0.5 - ctx.y0 * ctx.inv_res);
     let inv_res = s.splat(ctx.inv_res);
     let half = s.splat(0.5);
     let (nx_hi, ny_hi) = (s.splat(ctx.nx as f32 + 0.5), s.splat(ctx.ny as f32 + 0.5));
@@ -337,83 +387,57 @@ fn phase_b<S: Simd, const SMALL_TURN: bool>(
     let stride_f = s.splat(ctx.stride as f32);
     let radius = s.splat(ctx.radius);
     let radius_pos = ctx.radius > 0.0;
-    let margin = s.splat(ctx.margin);
-
-    let mut x = [zero; PAIR];
-    let mut y = [zero; PAIR];
-    // (cos θ, sin θ) of the heading before the step; θ_0 = 0.
-    let mut cth = [one; PAIR];
-    let mut sth = [zero; PAIR];
-    let mut out: [Terms<S::F>; PAIR] = std::array::from_fn(|_| Terms {
+    let margin_r = s.splat(ctx.margin + ctx.radius);
+    let (gx, gy) = (s.splat(ctx.gx), s.splat(ctx.gy));
+    let mut o = Terms {
         d2: zero,
         sum_d: zero,
         min_d2: s.splat(f32::INFINITY),
         sum_pen: zero,
         n_coll: zero,
-    });
-    for t in 0..h {
-        for k in 0..PAIR {
-            let v = s.load(&cv[k * h + t]);
-            let w = s.load(&cw[k * h + t]);
-            // unicycle step: position with the heading before the step, then the heading turned by
-            // ω·Δt as a rotation of (cos θ, sin θ) (the wrap of θ to [−π, π) leaves both unchanged).
-            let vdt = s.mul(v, dt);
-            x[k] = s.fma(vdt, cth[k], x[k]);
-            y[k] = s.fma(vdt, sth[k], y[k]);
-            let turn = s.mul(w, neg_dt);
-            let (nsa, ca) = if SMALL_TURN {
-                math::sincos_poly(s, turn)
-            } else {
-                math::sincos(s, turn)
-            };
-            // sin(−a) = −sin a: c' = c·cos a − s·sin a, s' = s·cos a + c·sin a
-            let sa = s.sub(zero, nsa);
-            let c_new = s.fma(cth[k], ca, s.mul(sth[k], nsa));
-            sth[k] = s.fma(cth[k], sa, s.mul(sth[k], ca));
-            cth[k] = c_new;
+    };
+    for (x, y) in px.iter().zip(py) {
+        let (x, y) = (s.load(x), s.load(y));
+        let dx = s.sub(x, gx);
+        let dy = s.sub(y, gy);
+        o.d2 = s.fma(dx, dx, s.mul(dy, dy));
+        o.sum_d = s.add(o.sum_d, s.sqrt(o.d2));
+        o.min_d2 = s.min(o.min_d2, o.d2);
 
-            // goal distance terms
-            let o = &mut out[k];
-            let dx = s.sub(x[k], gx);
-            let dy = s.sub(y[k], gy);
-            o.d2 = s.fma(dx, dx, s.mul(dy, dy));
-            o.sum_d = s.add(o.sum_d, s.sqrt(o.d2));
-            o.min_d2 = s.min(o.min_d2, o.d2);
-
-            // bilinear ESDF lookup on cell centres, closed domain, outside → 0 and invalid. Index
-            // coordinates in the padded grid (cell centre i of the ESDF at i + 1): the domain is
-            // [0.5, n + 0.5], where the border makes the reference's clamping implicit. Outside it the
-            // index is clamped by `corners` and the value discarded.
-            let fx = s.fma(s.sub(x[k], x0), inv_res, half);
-            let fy = s.fma(s.sub(y[k], y0), inv_res, half);
-            let valid = s.and_m(
-                s.and_m(s.ge(fx, half), s.le(fx, nx_hi)),
-                s.and_m(s.ge(fy, half), s.le(fy, ny_hi)),
-            );
-            let i0 = s.floor(fx);
-            let j0 = s.floor(fy);
-            let tx = s.sub(fx, i0);
-            let ty = s.sub(fy, j0);
-            let base = if ctx.small_grid {
-                s.cvt_i(s.fma(i0, stride_f, j0))
-            } else {
-                s.iadd(s.imul(s.cvt_i(i0), stride_i), s.cvt_i(j0))
-            };
-            let (v00, v01, v10, v11) = s.corners(ctx.esdf, ctx.pairs, base, ctx.stride);
-            let a0 = s.fma(s.sub(v01, v00), ty, v00);
-            let a1 = s.fma(s.sub(v11, v10), ty, v10);
-            let val = s.select(valid, s.fma(s.sub(a1, a0), tx, a0), zero);
-            let c = s.sub(val, radius);
-            let pen = s.max(s.sub(margin, c), zero);
-            o.sum_pen = s.fma(pen, pen, o.sum_pen);
-            // outside the domain c = −r, so with r > 0 the clearance test alone counts it
-            let coll = if radius_pos {
-                s.lt(c, zero)
-            } else {
-                s.or_m(s.lt(c, zero), s.not_m(valid))
-            };
-            o.n_coll = s.add(o.n_coll, s.select(coll, one, zero));
-        }
+        // bilinear ESDF lookup on cell centres, closed domain, outside → 0 and invalid. Index
+        // coordinates in the padded grid (cell centre i of the ESDF at i + 1): the domain is
+        // [0.5, n + 0.5], where the border makes the reference's clamping implicit. Outside it the
+        // index is clamped by `corners` and the value discarded.
+        let fx = s.fma(x, inv_res, off_x);
+        let fy = s.fma(y, inv_res, off_y);
+        let valid = s.le_and(
+            s.ge_and(s.le_and(s.ge(fx, half), fx, nx_hi), fy, half),
+            fy,
+            ny_hi,
+        );
+        let i0 = s.floor(fx);
+        let j0 = s.floor(fy);
+        let tx = s.sub(fx, i0);
+        let ty = s.sub(fy, j0);
+        let base = if SMALL_GRID {
+            s.cvt_i(s.fma(i0, stride_f, j0))
+        } else {
+            s.iadd(s.imul(s.cvt_i(i0), stride_i), s.cvt_i(j0))
+        };
+        let (c0, cy, cx, cxy) = s.corners(&ctx.grid, base);
+        let a0 = s.fma(cy, ty, c0);
+        let e = s.fma(cxy, ty, cx);
+        let val = s.select(valid, s.fma(e, tx, a0), zero);
+        // penalty max(m_safe − c, 0) with c = val − r; collision c < 0, i.e. val < r
+        let pen = s.max(s.sub(margin_r, val), zero);
+        o.sum_pen = s.fma(pen, pen, o.sum_pen);
+        // outside the domain val = 0, so with r > 0 the clearance test alone counts it
+        let coll = if radius_pos {
+            s.lt(val, radius)
+        } else {
+            s.or_m(s.lt(val, radius), s.not_m(valid))
+        };
+        o.n_coll = s.add_where(coll, o.n_coll, one);
     }
-    out
+    o
 }

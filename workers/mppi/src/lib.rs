@@ -8,8 +8,9 @@
 //! (`simd`) whose portable, AVX2 and AVX-512 backends perform the same IEEE operations (FMA everywhere,
 //! own polynomial sin/cos/log/exp); and the softmin update reduces over fixed 128-sample blocks whose
 //! partial sums (relative to the block minimum; per lane in f32, over lanes and blocks in f64) are merged
-//! in block order. The K×H sampled controls
-//! are never stored as a whole: each worker keeps one block's worth in its scratch.
+//! in block order. The K×H sampled controls are never stored as a whole: each block's sums are formed
+//! right after its rollouts, from one block's worth of controls in the worker's own scratch; blocks are
+//! one rayon task each (so the load balances to the last block) and merged in block order afterwards.
 //!
 //! Algorithm per goal (see `MPPI_SPEC` in the reference): nominal from a P-controller; `iterations`
 //! times: K noisy clipped control sequences around the nominal (all K noisy), unicycle rollouts

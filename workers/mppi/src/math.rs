@@ -2,6 +2,8 @@
 //! evaluates the very same sequence of IEEE operations (and so gets the same bits).
 //!
 //! Error bounds (measured by the tests in this module against `f64` references over dense grids):
+//! - [`sincos_tiny`] on `[-0.25, 0.25]` (the per-step turn): sin relative error ≤ 2.5e-7, cos absolute
+//!   error ≤ 1.2e-7 (Taylor degrees 5 and 6; truncation ≤ 1.2e-8, the rest is f32 rounding).
 //! - [`sincos`] on `[-π, π]`: absolute error ≤ 2.5e-7 (Cody–Waite reduction by π/2 in three FMA steps,
 //!   Cephes minimax polynomials on `[-π/4, π/4]`).
 //! - [`ln`] on `(0, 1]` normal numbers: absolute error ≤ 1.5e-7 + 2e-7·|ln x| (Cephes `logf` reduction,
@@ -38,6 +40,22 @@ pub(crate) fn sincos_poly<S: Simd>(s: S, x: S::F) -> (S::F, S::F) {
     pc = s.fma(pc, z, s.splat(-1.388_731_625_493_765e-3));
     pc = s.fma(pc, z, s.splat(4.166_664_568_298_827e-2));
     let cos = s.fma(s.mul(pc, z), z, s.fma(z, s.splat(-0.5), s.splat(1.0)));
+    (sin, cos)
+}
+
+/// `(sin x, cos x)` for `|x| ≤ 0.25` (the per-step turn with the paper's bounds, |ω·Δt| ≤ 0.125):
+/// Taylor polynomials of degree 5 and 6, truncation error ≤ 0.25⁷/7! = 1.2e-8 (sin) and
+/// 0.25⁸/8! = 3.8e-10 (cos); three fused multiply-adds each instead of `sincos_poly`'s four and five.
+#[inline(always)]
+pub(crate) fn sincos_tiny<S: Simd>(s: S, x: S::F) -> (S::F, S::F) {
+    let z = s.mul(x, x);
+    // sin: x + x·z·(−1/6 + z/120)
+    let ps = s.fma(z, s.splat(1.0 / 120.0), s.splat(-1.0 / 6.0));
+    let sin = s.fma(s.mul(ps, z), x, x);
+    // cos: 1 + z·(−1/2 + z·(1/24 − z/720))
+    let mut pc = s.fma(z, s.splat(-1.0 / 720.0), s.splat(1.0 / 24.0));
+    pc = s.fma(pc, z, s.splat(-0.5));
+    let cos = s.fma(pc, z, s.splat(1.0));
     (sin, cos)
 }
 
@@ -208,6 +226,29 @@ mod tests {
             ],
         );
         assert!((edge[0] + 1.0).abs() < 1e-6 && (edge[1] + 1.0).abs() < 1e-6 && edge[2] == 1.0);
+    }
+
+    #[test]
+    fn sincos_tiny_error_bound() {
+        let xs = grid(-0.25, 0.25, 200_000);
+        let sn = map1(|s, a| sincos_tiny(s, a).0, &xs);
+        let cs = map1(|s, a| sincos_tiny(s, a).1, &xs);
+        let (mut ws, mut wc) = (0.0f64, 0.0f64);
+        for i in 0..xs.len() {
+            let x = xs[i] as f64;
+            // relative to the value for sin (so tiny turns stay accurate), absolute for cos ≈ 1
+            ws = ws.max((sn[i] as f64 - x.sin()).abs() / x.sin().abs().max(1e-30));
+            wc = wc.max((cs[i] as f64 - x.cos()).abs());
+        }
+        assert!(ws <= 2.5e-7, "sin rel error {ws}");
+        assert!(wc <= 1.2e-7, "cos abs error {wc}");
+        // odd and even exactly: the dynamics rely on sin(−a) = −sin a bit for bit
+        let neg: Vec<f32> = xs.iter().map(|x| -x).collect();
+        assert_eq!(
+            map1(|s, a| sincos_tiny(s, a).0, &neg),
+            sn.iter().map(|x| -x).collect::<Vec<_>>()
+        );
+        assert_eq!(map1(|s, a| sincos_tiny(s, a).1, &neg), cs);
     }
 
     #[test]

@@ -7,6 +7,7 @@ use crate::rng::iteration_key;
 use crate::simd::Portable;
 use crate::{EsdfView, MppiError, MppiParams, NoiseKey, Plan};
 use rayon::prelude::*;
+use std::sync::Mutex;
 
 /// Which kernel backend to use. All give the same bits; `Auto` picks the fastest the CPU supports.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -130,7 +131,8 @@ pub struct Planner {
     params: MppiParams,
     kernel: Kernel,
     blocks: Vec<BlockResult>,
-    scratch: Vec<BlockScratch>,
+    /// One scratch per worker thread of the pool, indexed by `rayon::current_thread_index`.
+    scratch: Vec<Mutex<BlockScratch>>,
     nominal_v: Vec<f32>,
     nominal_w: Vec<f32>,
     acc_v: Vec<f64>,
@@ -139,7 +141,9 @@ pub struct Planner {
     best_w: Vec<f32>,
     /// The ESDF with a one-cell border replicating its edges, `(nx + 2) × (ny + 2)`, x-index-major.
     padded: Vec<f32>,
-    pairs: Vec<u64>,
+    /// Its bilinear coefficients (`simd::bilinear_grid`).
+    coef_p: Vec<[f32; 2]>,
+    coef_q: Vec<[f32; 2]>,
 }
 
 impl Planner {
@@ -162,7 +166,8 @@ impl Planner {
             best_v: Vec::new(),
             best_w: Vec::new(),
             padded: Vec::new(),
-            pairs: Vec::new(),
+            coef_p: Vec::new(),
+            coef_q: Vec::new(),
         }
     }
 
@@ -203,27 +208,35 @@ impl Planner {
         let h = p.horizon_steps;
         let n_blocks = p.samples.div_ceil(BLOCK_SAMPLES);
         let threads = rayon::current_num_threads().max(1);
-        let chunk = n_blocks.div_ceil((threads * 4).min(n_blocks)).max(1);
-        let n_chunks = n_blocks.div_ceil(chunk);
-        self.prepare(h, n_blocks, n_chunks);
+        self.prepare(h, n_blocks, threads);
 
         let f = |x: f64| x as f32;
         pad_grid(esdf, &mut self.padded);
-        crate::simd::pair_grid(&self.padded, &mut self.pairs);
+        crate::simd::bilinear_grid(
+            &self.padded,
+            esdf.ny + 2,
+            &mut self.coef_p,
+            &mut self.coef_q,
+        );
         let nominal = nominal_controls(goal, &p);
         for (t, u) in nominal.iter().enumerate() {
             self.nominal_v[t] = u[0];
             self.nominal_w[t] = u[1];
         }
 
+        let Some(grid) = crate::simd::GatherGrid::new(&self.coef_p, &self.coef_q) else {
+            return Err(MppiError::InvalidEsdf(format!(
+                "grid {}×{} is too small",
+                esdf.nx, esdf.ny
+            )));
+        };
         let mut best_cost = f32::INFINITY;
         let mut best_iteration = 0u32;
         let mut best_sample = 0u32;
         let inv_lambda = 1.0 / p.lambda;
         for it in 0..p.iterations {
             let ctx = Ctx {
-                esdf: &self.padded,
-                pairs: &self.pairs,
+                grid,
                 nx: esdf.nx as i32,
                 ny: esdf.ny as i32,
                 stride: esdf.ny as i32 + 2,
@@ -255,17 +268,20 @@ impl Planner {
                 c_smooth: f(p.w_smooth / (h - 1) as f64),
                 inv_lambda: f(inv_lambda),
                 small_turn: f(p.w_min).abs().max(f(p.w_max).abs()) * f(p.dt) <= 0.78,
+                tiny_turn: f(p.w_min).abs().max(f(p.w_max).abs()) * f(p.dt) <= 0.25,
                 key: iteration_key(key, it as u32),
             };
             let kernel = self.kernel;
+            // One task per block (balanced to the last block by work stealing), each worker reusing
+            // its own scratch: which worker runs a block never changes its result.
+            let scratch = &self.scratch;
             self.blocks
-                .par_chunks_mut(chunk)
-                .zip(self.scratch.par_iter_mut())
+                .par_iter_mut()
                 .enumerate()
-                .for_each(|(ci, (blocks, sc))| {
-                    for (bi, out) in blocks.iter_mut().enumerate() {
-                        kernel.run(&ctx, ci * chunk + bi, sc, out);
-                    }
+                .for_each(|(bi, out)| {
+                    let ti = rayon::current_thread_index().unwrap_or(0) % scratch.len();
+                    let mut sc = scratch[ti].lock().unwrap_or_else(|e| e.into_inner());
+                    kernel.run(&ctx, bi, &mut sc, out);
                 });
 
             // Merge in block order.
@@ -345,16 +361,20 @@ impl Planner {
     }
 
     /// Size the scratch (allocates only when a size changed since the last plan).
-    fn prepare(&mut self, h: usize, n_blocks: usize, n_chunks: usize) {
+    fn prepare(&mut self, h: usize, n_blocks: usize, threads: usize) {
         if self.blocks.len() != n_blocks || self.blocks.first().is_some_and(|b| b.sum_v.len() != h)
         {
             self.blocks = (0..n_blocks).map(|_| BlockResult::new(h)).collect();
         }
-        if self.scratch.first().is_some_and(|s| s.horizon() != h) {
+        if self
+            .scratch
+            .first_mut()
+            .is_some_and(|s| s.get_mut().map_or(true, |s| s.horizon() != h))
+        {
             self.scratch.clear();
         }
-        while self.scratch.len() < n_chunks {
-            self.scratch.push(BlockScratch::new(h));
+        while self.scratch.len() < threads {
+            self.scratch.push(Mutex::new(BlockScratch::new(h)));
         }
         for v in [
             &mut self.nominal_v,

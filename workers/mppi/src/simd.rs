@@ -48,6 +48,10 @@ pub(crate) trait Simd: Copy + Send + Sync + 'static {
     fn mul(self, a: Self::F, b: Self::F) -> Self::F;
     /// `a * b + c` with one rounding.
     fn fma(self, a: Self::F, b: Self::F, c: Self::F) -> Self::F;
+    /// `-(a * b) + c` with one rounding (x86 `vfnmadd`; equals `fma(-a, b, c)` bit for bit).
+    fn fnma(self, a: Self::F, b: Self::F, c: Self::F) -> Self::F;
+    /// `m ? a + b : a` per lane.
+    fn add_where(self, m: Self::M, a: Self::F, b: Self::F) -> Self::F;
     /// `if a < b { a } else { b }` per lane (x86 `minps`).
     fn min(self, a: Self::F, b: Self::F) -> Self::F;
     /// `if a > b { a } else { b }` per lane (x86 `maxps`).
@@ -59,6 +63,10 @@ pub(crate) trait Simd: Copy + Send + Sync + 'static {
     fn lt(self, a: Self::F, b: Self::F) -> Self::M;
     fn le(self, a: Self::F, b: Self::F) -> Self::M;
     fn ge(self, a: Self::F, b: Self::F) -> Self::M;
+    /// `m & (a <= b)` (AVX-512: one masked compare).
+    fn le_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M;
+    /// `m & (a >= b)` (AVX-512: one masked compare).
+    fn ge_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M;
     fn and_m(self, a: Self::M, b: Self::M) -> Self::M;
     fn or_m(self, a: Self::M, b: Self::M) -> Self::M;
     fn not_m(self, a: Self::M) -> Self::M;
@@ -81,47 +89,63 @@ pub(crate) trait Simd: Copy + Send + Sync + 'static {
     fn isll<const N: u32>(self, a: Self::I) -> Self::I;
     /// Lanes where `a != 0`.
     fn inonzero(self, a: Self::I) -> Self::M;
-    /// The four bilinear corners `data[b], data[b+1], data[b+ny], data[b+ny+1]`. `base` is clamped into
-    /// `[0, len - ny - 2]` first, so every load is in bounds whatever the input; a slice too short for any
-    /// corner gives zeros.
-    ///
-    /// `pairs[b]` must be `(data[b], data[b + 1])` as two f32 in one u64 (see `pair_grid`); the AVX-512
-    /// backend gathers those (half the loads), the others read `data`. Same values either way.
-    fn corners(
-        self,
-        data: &[f32],
-        pairs: &[u64],
-        base: Self::I,
-        ny: i32,
-    ) -> (Self::F, Self::F, Self::F, Self::F);
+    /// The bilinear coefficients `(c0, c_y, c_x, c_xy)` of cell `base` of `g` (see `bilinear_grid`).
+    /// `base` is clamped into `[0, cells - 1]` first, so every load is in bounds whatever the input.
+    fn corners(self, g: &GatherGrid<'_>, base: Self::I) -> (Self::F, Self::F, Self::F, Self::F);
     fn rng_load(self, s: &[u64; LANES]) -> Self::U;
     /// Advance each lane's Weyl state by `GAMMA`, mix it with `mix64` and return
     /// `(z >> 41, z & 0xFF_FFFF)` (23 and 24 random bits) as i32 lanes.
     fn rng_next(self, s: &mut Self::U) -> (Self::I, Self::I);
     fn widen(self, a: Self::F) -> Self::D;
-    fn dstore(self, v: Self::D, a: &mut [f64; LANES]);
+    /// Sum of the 16 f64 lanes as a fixed tree: `a_i = v_i + v_{i+8}`, `b_i = a_i + a_{i+4}`,
+    /// `c_i = b_i + b_{i+2}`, result `c_0 + c_1` (4 dependent adds instead of 15; the same order in every
+    /// backend).
+    fn hsum(self, v: Self::D) -> f64;
 }
 
-/// `(data[b], data[b + 1])` packed little-endian into one u64 per cell (the last cell pairs with 0).
-pub(crate) fn pair_grid(data: &[f32], out: &mut Vec<u64>) {
-    out.clear();
-    out.extend((0..data.len()).map(|b| {
-        let next = data.get(b + 1).copied().unwrap_or(0.0);
-        (data[b].to_bits() as u64) | ((next.to_bits() as u64) << 32)
-    }));
+/// Per-cell bilinear coefficients of a row-major grid with row stride `stride` (the edge-padded ESDF):
+/// for the cell at `b` with corners `v00 = d[b]`, `v01 = d[b + 1]`, `v10 = d[b + stride]`,
+/// `v11 = d[b + stride + 1]`, `p[b] = (v00, v01 − v00)` and `q[b] = (v10 − v00, (v11 − v10) − (v01 − v00))`,
+/// so that the interpolant is `(c0 + c_y·t_y) + (c_x + c_xy·t_y)·t_x`: three fused multiply-adds, both
+/// pairs at the same index (AVX-512 gathers each as one u64). Corners beyond the grid (the last row and
+/// column, never interpolated) count as 0.
+pub(crate) fn bilinear_grid(
+    d: &[f32],
+    stride: usize,
+    p: &mut Vec<[f32; 2]>,
+    q: &mut Vec<[f32; 2]>,
+) {
+    p.clear();
+    q.clear();
+    let at = |i: usize| d.get(i).copied().unwrap_or(0.0);
+    for (b, &v00) in d.iter().enumerate() {
+        let (v01, v10, v11) = (at(b + 1), at(b + stride), at(b + stride + 1));
+        p.push([v00, v01 - v00]);
+        q.push([v10 - v00, (v11 - v10) - (v01 - v00)]);
+    }
 }
 
-/// Clamp range for `corners`: `None` when the slice cannot hold the four corners of any cell.
-#[inline(always)]
-fn corner_hi(len: usize, ny: i32) -> Option<i32> {
-    if ny < 1 {
-        return None;
+/// A grid prepared for `Simd::corners` (`bilinear_grid`), checked once (not per gather): `p` and `q` of
+/// equal length at most `i32::MAX`, and `stride` the row stride of the grid they describe.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct GatherGrid<'a> {
+    p: &'a [[f32; 2]],
+    q: &'a [[f32; 2]],
+    hi: i32,
+}
+
+impl<'a> GatherGrid<'a> {
+    /// `None` when the slices are empty, too long or disagree in length.
+    pub(crate) fn new(p: &'a [[f32; 2]], q: &'a [[f32; 2]]) -> Option<Self> {
+        if p.is_empty() || p.len() != q.len() || p.len() > i32::MAX as usize {
+            return None;
+        }
+        Some(GatherGrid {
+            p,
+            q,
+            hi: (p.len() - 1) as i32,
+        })
     }
-    let hi = len as i64 - ny as i64 - 2;
-    if hi < 0 || hi > i32::MAX as i64 {
-        return None;
-    }
-    Some(hi as i32)
 }
 
 // ----------------------------------------------------------------------------------------------------
@@ -180,6 +204,14 @@ impl Simd for Portable {
         lanes!(|i| a[i].mul_add(b[i], c[i]))
     }
     #[inline(always)]
+    fn fnma(self, a: Self::F, b: Self::F, c: Self::F) -> Self::F {
+        lanes!(|i| (-a[i]).mul_add(b[i], c[i]))
+    }
+    #[inline(always)]
+    fn add_where(self, m: Self::M, a: Self::F, b: Self::F) -> Self::F {
+        lanes!(|i| if m[i] { a[i] + b[i] } else { a[i] })
+    }
+    #[inline(always)]
     fn min(self, a: Self::F, b: Self::F) -> Self::F {
         lanes!(|i| if a[i] < b[i] { a[i] } else { b[i] })
     }
@@ -210,6 +242,14 @@ impl Simd for Portable {
     #[inline(always)]
     fn ge(self, a: Self::F, b: Self::F) -> Self::M {
         lanes!(|i| a[i] >= b[i])
+    }
+    #[inline(always)]
+    fn le_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M {
+        lanes!(|i| m[i] & (a[i] <= b[i]))
+    }
+    #[inline(always)]
+    fn ge_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M {
+        lanes!(|i| m[i] & (a[i] >= b[i]))
     }
     #[inline(always)]
     fn and_m(self, a: Self::M, b: Self::M) -> Self::M {
@@ -281,23 +321,13 @@ impl Simd for Portable {
         lanes!(|i| a[i] != 0)
     }
     #[inline(always)]
-    fn corners(
-        self,
-        data: &[f32],
-        _pairs: &[u64],
-        base: Self::I,
-        ny: i32,
-    ) -> (Self::F, Self::F, Self::F, Self::F) {
-        let Some(hi) = corner_hi(data.len(), ny) else {
-            return ([0.0; LANES], [0.0; LANES], [0.0; LANES], [0.0; LANES]);
-        };
-        let b: [usize; LANES] = lanes!(|i| base[i].clamp(0, hi) as usize);
-        let n = ny as usize;
+    fn corners(self, g: &GatherGrid<'_>, base: Self::I) -> (Self::F, Self::F, Self::F, Self::F) {
+        let b: [usize; LANES] = lanes!(|i| base[i].clamp(0, g.hi) as usize);
         (
-            lanes!(|i| data[b[i]]),
-            lanes!(|i| data[b[i] + 1]),
-            lanes!(|i| data[b[i] + n]),
-            lanes!(|i| data[b[i] + n + 1]),
+            lanes!(|i| g.p[b[i]][0]),
+            lanes!(|i| g.p[b[i]][1]),
+            lanes!(|i| g.q[b[i]][0]),
+            lanes!(|i| g.q[b[i]][1]),
         )
     }
     #[inline(always)]
@@ -321,8 +351,11 @@ impl Simd for Portable {
         lanes!(|i| a[i] as f64)
     }
     #[inline(always)]
-    fn dstore(self, v: Self::D, a: &mut [f64; LANES]) {
-        *a = v;
+    fn hsum(self, v: Self::D) -> f64 {
+        let a: [f64; 8] = std::array::from_fn(|i| v[i] + v[i + 8]);
+        let b: [f64; 4] = std::array::from_fn(|i| a[i] + a[i + 4]);
+        let c: [f64; 2] = std::array::from_fn(|i| b[i] + b[i + 2]);
+        c[0] + c[1]
     }
 }
 
@@ -335,7 +368,7 @@ pub(crate) use x86::{Avx2, Avx512};
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{GAMMA, LANES, MIX_C1, MIX_C2, Simd, corner_hi};
+    use super::{GAMMA, GatherGrid, LANES, MIX_C1, MIX_C2, Simd};
     use core::arch::x86_64::*;
 
     /// AVX2 + FMA backend (two 8-lane halves). Only `detect` makes one.
@@ -462,6 +495,28 @@ mod x86 {
             }
         }
         #[inline(always)]
+        fn fnma(self, a: Self::F, b: Self::F, c: Self::F) -> Self::F {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
+            unsafe {
+                [
+                    _mm256_fnmadd_ps(a[0], b[0], c[0]),
+                    _mm256_fnmadd_ps(a[1], b[1], c[1]),
+                ]
+            }
+        }
+        #[inline(always)]
+        fn add_where(self, m: Self::M, a: Self::F, b: Self::F) -> Self::F {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
+            // The mask lanes are all-ones or all-zeros, so `b & m` is `b` or +0 and `a + 0 = a`
+            // for the accumulators this is used on (never −0).
+            unsafe {
+                [
+                    _mm256_add_ps(a[0], _mm256_and_ps(b[0], m[0])),
+                    _mm256_add_ps(a[1], _mm256_and_ps(b[1], m[1])),
+                ]
+            }
+        }
+        #[inline(always)]
         fn min(self, a: Self::F, b: Self::F) -> Self::F {
             // SAFETY: the token proves the required CPU features (see the note above the impls).
             two!(a, b, |x, y| unsafe { _mm256_min_ps(x, y) })
@@ -504,6 +559,14 @@ mod x86 {
         fn ge(self, a: Self::F, b: Self::F) -> Self::M {
             // SAFETY: the token proves the required CPU features (see the note above the impls).
             two!(a, b, |x, y| unsafe { _mm256_cmp_ps::<_CMP_GE_OQ>(x, y) })
+        }
+        #[inline(always)]
+        fn le_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M {
+            self.and_m(m, self.le(a, b))
+        }
+        #[inline(always)]
+        fn ge_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M {
+            self.and_m(m, self.ge(a, b))
         }
         #[inline(always)]
         fn and_m(self, a: Self::M, b: Self::M) -> Self::M {
@@ -607,34 +670,30 @@ mod x86 {
         #[inline(always)]
         fn corners(
             self,
-            data: &[f32],
-            _pairs: &[u64],
+            g: &GatherGrid<'_>,
             base: Self::I,
-            ny: i32,
         ) -> (Self::F, Self::F, Self::F, Self::F) {
-            let Some(hi) = corner_hi(data.len(), ny) else {
-                let z = self.splat(0.0);
-                return (z, z, z, z);
-            };
-            let p = data.as_ptr();
             // SAFETY: the token proves the required CPU features (see the note above the impls).
             unsafe {
                 let lo_v = _mm256_setzero_si256();
-                let hi_v = _mm256_set1_epi32(hi);
-                let b = two!(base, |x| _mm256_min_epi32(_mm256_max_epi32(x, lo_v), hi_v));
+                let hi_v = _mm256_set1_epi32(g.hi);
                 let one = _mm256_set1_epi32(1);
-                let nyv = _mm256_set1_epi32(ny);
-                // SAFETY: every index is clamped to [0, len - ny - 2], so b, b + 1, b + ny and
-                // b + ny + 1 all lie in [0, len - 1]: each gathered element is inside `data`.
-                let g = |idx: __m256i| _mm256_i32gather_ps::<4>(p, idx);
-                let b01 = two!(b, |x| _mm256_add_epi32(x, one));
-                let b10 = two!(b, |x| _mm256_add_epi32(x, nyv));
-                let b11 = two!(b10, |x| _mm256_add_epi32(x, one));
+                // f32 index of the first element of each cell's pair: 2·b (b ≤ hi < 2^31 - 1, and the
+                // slices hold at most i32::MAX cells, so 2·b + 1 fits in the 32-bit index for every grid
+                // `EsdfView::validate` accepts).
+                let b2 = two!(base, |x| {
+                    let b = _mm256_min_epi32(_mm256_max_epi32(x, lo_v), hi_v);
+                    _mm256_add_epi32(b, b)
+                });
+                let b2n = two!(b2, |x| _mm256_add_epi32(x, one));
+                let (pp, qp) = (g.p.as_ptr() as *const f32, g.q.as_ptr() as *const f32);
+                // SAFETY: b is clamped to [0, cells - 1], so elements 2b and 2b + 1 of the flattened
+                // pair slices (2·cells f32 each) are in bounds.
                 (
-                    two!(b, |x| g(x)),
-                    two!(b01, |x| g(x)),
-                    two!(b10, |x| g(x)),
-                    two!(b11, |x| g(x)),
+                    two!(b2, |x| _mm256_i32gather_ps::<4>(pp, x)),
+                    two!(b2n, |x| _mm256_i32gather_ps::<4>(pp, x)),
+                    two!(b2, |x| _mm256_i32gather_ps::<4>(qp, x)),
+                    two!(b2n, |x| _mm256_i32gather_ps::<4>(qp, x)),
                 )
             }
         }
@@ -695,14 +754,15 @@ mod x86 {
             }
         }
         #[inline(always)]
-        fn dstore(self, v: Self::D, a: &mut [f64; LANES]) {
-            // SAFETY: `a` holds 16 f64; each unaligned store writes 4 of them.
+        fn hsum(self, v: Self::D) -> f64 {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
             unsafe {
-                let p = a.as_mut_ptr();
-                _mm256_storeu_pd(p, v[0]);
-                _mm256_storeu_pd(p.add(4), v[1]);
-                _mm256_storeu_pd(p.add(8), v[2]);
-                _mm256_storeu_pd(p.add(12), v[3]);
+                // v[0] = lanes 0..4, v[1] = 4..8, v[2] = 8..12, v[3] = 12..16
+                let a0 = _mm256_add_pd(v[0], v[2]); // a_0..a_3
+                let a1 = _mm256_add_pd(v[1], v[3]); // a_4..a_7
+                let b = _mm256_add_pd(a0, a1); // b_0..b_3
+                let c = _mm_add_pd(_mm256_castpd256_pd128(b), _mm256_extractf128_pd::<1>(b));
+                _mm_cvtsd_f64(_mm_add_sd(c, _mm_unpackhi_pd(c, c)))
             }
         }
     }
@@ -750,6 +810,16 @@ mod x86 {
             unsafe { _mm512_fmadd_ps(a, b, c) }
         }
         #[inline(always)]
+        fn fnma(self, a: Self::F, b: Self::F, c: Self::F) -> Self::F {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
+            unsafe { _mm512_fnmadd_ps(a, b, c) }
+        }
+        #[inline(always)]
+        fn add_where(self, m: Self::M, a: Self::F, b: Self::F) -> Self::F {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
+            unsafe { _mm512_mask_add_ps(a, m, a, b) }
+        }
+        #[inline(always)]
         fn min(self, a: Self::F, b: Self::F) -> Self::F {
             // SAFETY: the token proves the required CPU features (see the note above the impls).
             unsafe { _mm512_min_ps(a, b) }
@@ -788,6 +858,16 @@ mod x86 {
         fn ge(self, a: Self::F, b: Self::F) -> Self::M {
             // SAFETY: the token proves the required CPU features (see the note above the impls).
             unsafe { _mm512_cmp_ps_mask::<_CMP_GE_OQ>(a, b) }
+        }
+        #[inline(always)]
+        fn le_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
+            unsafe { _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(m, a, b) }
+        }
+        #[inline(always)]
+        fn ge_and(self, m: Self::M, a: Self::F, b: Self::F) -> Self::M {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
+            unsafe { _mm512_mask_cmp_ps_mask::<_CMP_GE_OQ>(m, a, b) }
         }
         #[inline(always)]
         fn and_m(self, a: Self::M, b: Self::M) -> Self::M {
@@ -874,55 +954,35 @@ mod x86 {
         #[inline(always)]
         fn corners(
             self,
-            data: &[f32],
-            pairs: &[u64],
+            g: &GatherGrid<'_>,
             base: Self::I,
-            ny: i32,
         ) -> (Self::F, Self::F, Self::F, Self::F) {
-            let Some(hi) = corner_hi(data.len(), ny) else {
-                let z = self.splat(0.0);
-                return (z, z, z, z);
-            };
             // SAFETY: the token proves the required CPU features (see the note above the impls).
             unsafe {
                 let b = _mm512_min_epi32(
                     _mm512_max_epi32(base, _mm512_setzero_si512()),
-                    _mm512_set1_epi32(hi),
+                    _mm512_set1_epi32(g.hi),
                 );
-                let b10 = _mm512_add_epi32(b, _mm512_set1_epi32(ny));
-                if pairs.len() >= data.len() {
-                    let pp = pairs.as_ptr() as *const f64;
-                    // SAFETY: b and b + ny lie in [0, len - 2] (clamped above) and `pairs` holds at least
-                    // `len` elements: every gathered u64 is inside `pairs`.
-                    let g = |idx: __m512i| {
-                        let lo = _mm512_i32gather_pd::<8>(_mm512_castsi512_si256(idx), pp);
-                        let hi = _mm512_i32gather_pd::<8>(_mm512_extracti64x4_epi64::<1>(idx), pp);
-                        (_mm512_castpd_ps(lo), _mm512_castpd_ps(hi))
-                    };
-                    let even = _mm512_setr_epi32(
-                        0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30,
-                    );
-                    let odd = _mm512_setr_epi32(
-                        1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31,
-                    );
-                    let (r0l, r0h) = g(b);
-                    let (r1l, r1h) = g(b10);
-                    return (
-                        _mm512_permutex2var_ps(r0l, even, r0h),
-                        _mm512_permutex2var_ps(r0l, odd, r0h),
-                        _mm512_permutex2var_ps(r1l, even, r1h),
-                        _mm512_permutex2var_ps(r1l, odd, r1h),
-                    );
-                }
-                let p = data.as_ptr();
-                let one = _mm512_set1_epi32(1);
-                // SAFETY: every index is clamped to [0, len - ny - 2], so b, b + 1, b + ny and
-                // b + ny + 1 all lie in [0, len - 1]: each gathered element is inside `data`.
+                let (pp, qp) = (g.p.as_ptr() as *const f64, g.q.as_ptr() as *const f64);
+                let (b_lo, b_hi) = (_mm512_castsi512_si256(b), _mm512_extracti64x4_epi64::<1>(b));
+                // SAFETY: b is clamped to [0, cells - 1] and each slice holds `cells` pairs of f32
+                // (8 bytes, gathered as one f64 bit pattern): every gathered element is in bounds.
+                let gather = |base: *const f64| {
+                    let lo = _mm512_i32gather_pd::<8>(b_lo, base);
+                    let hi = _mm512_i32gather_pd::<8>(b_hi, base);
+                    (_mm512_castpd_ps(lo), _mm512_castpd_ps(hi))
+                };
+                let even =
+                    _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+                let odd =
+                    _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+                let (pl, ph) = gather(pp);
+                let (ql, qh) = gather(qp);
                 (
-                    _mm512_i32gather_ps::<4>(b, p),
-                    _mm512_i32gather_ps::<4>(_mm512_add_epi32(b, one), p),
-                    _mm512_i32gather_ps::<4>(b10, p),
-                    _mm512_i32gather_ps::<4>(_mm512_add_epi32(b10, one), p),
+                    _mm512_permutex2var_ps(pl, even, ph),
+                    _mm512_permutex2var_ps(pl, odd, ph),
+                    _mm512_permutex2var_ps(ql, even, qh),
+                    _mm512_permutex2var_ps(ql, odd, qh),
                 )
             }
         }
@@ -974,11 +1034,13 @@ mod x86 {
             }
         }
         #[inline(always)]
-        fn dstore(self, v: Self::D, a: &mut [f64; LANES]) {
-            // SAFETY: `a` holds 16 f64; each unaligned store writes 8 of them.
+        fn hsum(self, v: Self::D) -> f64 {
+            // SAFETY: the token proves the required CPU features (see the note above the impls).
             unsafe {
-                _mm512_storeu_pd(a.as_mut_ptr(), v[0]);
-                _mm512_storeu_pd(a.as_mut_ptr().add(8), v[1]);
+                let a = _mm512_add_pd(v[0], v[1]); // a_0..a_7
+                let b = _mm256_add_pd(_mm512_castpd512_pd256(a), _mm512_extractf64x4_pd::<1>(a)); // b_0..b_3
+                let c = _mm_add_pd(_mm256_castpd256_pd128(b), _mm256_extractf128_pd::<1>(b));
+                _mm_cvtsd_f64(_mm_add_sd(c, _mm_unpackhi_pd(c, c)))
             }
         }
     }

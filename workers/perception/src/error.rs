@@ -6,7 +6,7 @@ use std::path::PathBuf;
 /// frame id and/or the file concerned and the reason, so a rejected frame can be explained to a user.
 #[derive(Debug, thiserror::Error)]
 pub enum PerceptionError {
-    /// The source spec string (`synthetic[:SEED]`, `rgbd:MANIFEST`) could not be understood.
+    /// The source spec string (`synthetic[:SEED]`, `rgbd:MANIFEST`, `video:PATH@FPS`, …) could not be understood.
     #[error("bad source spec {spec:?}: {reason}")]
     BadSpec { spec: String, reason: String },
 
@@ -57,6 +57,26 @@ pub enum PerceptionError {
         path: PathBuf,
         reason: String,
     },
+
+    /// A video file could not be opened or one of its pictures decoded (`frame` None: at open).
+    #[error("{}: video {}: {reason}", frame_label(*frame), path.display())]
+    Video {
+        frame: Option<u64>,
+        path: PathBuf,
+        reason: String,
+    },
+
+    /// The source gives RGB only (a video): it has no point map to make a frame from.
+    #[error(
+        "frame {frame}: `{spec}` gives RGB only, no depth or point map; pair it with a model: \
+         `python:MODULE:FUNCTION@{spec}` (e.g. vega_bench.adapters.moge:infer), or `precomputed:DIR` whose \
+         meta.json has \"rgb\": \"{spec}\""
+    )]
+    NoGeometry { frame: u64, spec: String },
+
+    /// A model hosted by another crate (the `python:` source) failed on this frame or gave unusable output.
+    #[error("frame {frame}: {spec}: {reason}")]
+    Model { frame: u64, spec: String, reason: String },
 
     /// The requested frame id is not in the source.
     #[error("frame {id} is out of range: the source has {len} frames (ids 0..{len})")]

@@ -70,6 +70,8 @@ mod precomputed;
 mod rgbd;
 mod rng;
 mod synthetic;
+#[cfg(feature = "video")]
+pub mod video;
 
 pub use error::PerceptionError;
 
@@ -81,8 +83,11 @@ pub(crate) fn frame_entry<T>(frames: &[T], id: u64) -> Result<&T, PerceptionErro
         .ok_or(PerceptionError::FrameOutOfRange { id, len: frames.len() as u64 })
 }
 pub use precomputed::{
-    DEFAULT_PRECOMPUTED_FRAME_RATE, PrecomputedSource, write_frame as write_precomputed_frame, write_npy,
+    DEFAULT_PRECOMPUTED_FRAME_RATE, PrecomputedSource, fit_intrinsics, write_frame as write_precomputed_frame,
+    write_npy,
 };
+#[cfg(feature = "video")]
+pub use video::{FrameRate, VideoCodec, VideoSource, VideoWriteOptions, write_video};
 pub use rgbd::{
     DEFAULT_DEPTH_DIVISOR, DEFAULT_FRAME_RATE, DEFAULT_MAX_DEPTH, DEFAULT_MIN_DEPTH, DepthEncoding,
     RgbdSource,
@@ -240,6 +245,20 @@ fn empty_point_map() -> PointMap<'static> {
     }
 }
 
+/// The colour image of one frame, without geometry: what an RGB-only source (a video) gives, and what a
+/// model source (`python:`) feeds its model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImageFrame {
+    pub id: u64,
+    pub timestamp_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    /// H×W×3 RGB, row-major.
+    pub rgb: Vec<u8>,
+    /// The camera's intrinsics when the source knows them (a video does not).
+    pub intrinsics: Option<Intrinsics>,
+}
+
 /// What a source is, for logs, `describe` output and shard metadata.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SourceInfo {
@@ -262,8 +281,31 @@ pub trait FrameSource: Send + Sync {
     fn is_empty(&self) -> bool {
         self.len() == Some(0)
     }
-    /// Frame `id`; a pure function of the source and the id.
+    /// Frame `id`; a pure function of the source and the id. An RGB-only source returns
+    /// [`PerceptionError::NoGeometry`].
     fn frame(&self, id: u64) -> Result<Frame, PerceptionError>;
+    /// Whether [`FrameSource::frame`] gives point maps (false for RGB-only sources such as `video:`).
+    fn has_geometry(&self) -> bool {
+        true
+    }
+    /// The colour image of frame `id` alone (for RGB-only sources, and for models that compute the rest).
+    fn image(&self, id: u64) -> Result<ImageFrame, PerceptionError> {
+        self.frame(id).map(|f| ImageFrame {
+            id: f.id,
+            timestamp_ns: f.timestamp_ns,
+            width: f.width,
+            height: f.height,
+            rgb: f.rgb,
+            intrinsics: Some(f.intrinsics),
+        })
+    }
+}
+
+/// A source shows as its spec.
+impl std::fmt::Debug for dyn FrameSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.describe().spec)
+    }
 }
 
 /// Opens a source from its spec: `synthetic`, `synthetic:SEED`, `synthetic:SEED:WIDTHxHEIGHT` (seed in
@@ -321,6 +363,18 @@ pub fn open_source_with(
             let path = rest.filter(|p| !p.is_empty()).ok_or_else(|| bad("expected precomputed:DIR".into()))?;
             Ok(Box::new(PrecomputedSource::open(path)?))
         }
+        "video" => {
+            let rest = rest.filter(|p| !p.is_empty()).ok_or_else(|| bad("expected video:PATH[@FPS]".into()))?;
+            open_video(rest).map_err(|e| match e {
+                PerceptionError::BadSpec { reason, .. } => bad(reason),
+                e => e,
+            })
+        }
+        "python" => Err(bad(
+            "python: sources are hosted by the vega-pyhost crate; open them through vega_worker::pipeline::open_source \
+             (the `vega` CLI does), or build vega with its `python-source` feature"
+                .into(),
+        )),
         "rgbd" => {
             let path = rest
                 .filter(|p| !p.is_empty())
@@ -328,8 +382,26 @@ pub fn open_source_with(
             Ok(Box::new(RgbdSource::open(path)?))
         }
         other => Err(bad(format!(
-            "unknown source kind {other:?}; known kinds: synthetic[:SEED[:WxH]], rgbd:MANIFEST.toml, precomputed:DIR"
+            "unknown source kind {other:?}; known kinds: synthetic[:SEED[:WxH]], rgbd:MANIFEST.toml, precomputed:DIR, \
+             video:PATH[@FPS], python:MODULE:FUNCTION@SOURCE"
         ))),
+    }
+}
+
+/// Opens `PATH[@FPS]` as a [`VideoSource`] (or says the `video` feature is off).
+pub(crate) fn open_video(rest: &str) -> Result<Box<dyn FrameSource>, PerceptionError> {
+    #[cfg(feature = "video")]
+    {
+        let (path, rate) = video::split_video_spec(rest)
+            .map_err(|reason| PerceptionError::BadSpec { spec: format!("video:{rest}"), reason })?;
+        Ok(Box::new(VideoSource::open(path, rate)?))
+    }
+    #[cfg(not(feature = "video"))]
+    {
+        Err(PerceptionError::BadSpec {
+            spec: format!("video:{rest}"),
+            reason: "this build has no video support: build vega-perception with its `video` feature (FFmpeg)".into(),
+        })
     }
 }
 

@@ -8,13 +8,14 @@
 //!
 //! ```text
 //! DIR/
-//!   meta.json              optional: {"name", "description", "models": [...], "frame_rate": 30.0}
+//!   meta.json              optional: {"name", "description", "models": [...], "frame_rate": 30.0,
+//!                          "rgb": "video:clip.mp4@10"}
 //!   intrinsics.json        optional: intrinsics for every frame without its own file (format below)
 //!   S.points.npy           required: MoGe-2 `points`, H×W×3 float32 (float64 accepted), metres, OpenCV
 //!                          camera frame (x right, y down, z forward), C order
 //!   S.mask.npy             optional: MoGe-2 `mask`, H×W bool or uint8 (non-zero = valid); without it
 //!                          every finite point is valid
-//!   S.png | S.jpg | S.jpeg required: the RGB image the models saw, H×W
+//!   S.png | S.jpg | S.jpeg the RGB image the models saw, H×W: required unless meta.json names a video
 //!   S.od.json              optional: Florence-2 `<OD>` output, `{"bboxes": [[x1, y1, x2, y2], …],
 //!                          "labels": […]}` (or wrapped in `{"<OD>": …}`), boxes in pixels
 //!   S.intrinsics.json      optional: this frame's intrinsics
@@ -32,6 +33,16 @@
 //! A point is valid where the mask is non-zero and all three coordinates are finite; invalid points are
 //! stored as NaN with mask 0, the invariant of [`Frame`]. Timestamps are `k / frame_rate` (30 Hz unless
 //! `meta.json` says otherwise). Unknown keys in `meta.json` are an error.
+//!
+//! # RGB from a video
+//!
+//! When the models ran on a video, `meta.json` may name it instead of one image per frame:
+//! `"rgb": "video:clip.mp4@10"` (a `video:PATH[@FPS]` source spec; a relative path is relative to `DIR`).
+//! Frame id `k` (the `k`-th stem) then takes its RGB *and its timestamp* from frame `k` of that video
+//! source, sampled exactly as `video:` samples it; so the models must have been run on the frames that
+//! source gives (the same rate). The folder then holds no `S.png` / `S.jpg` (an error if it does, so two
+//! images never compete), `frame_rate` must be absent (the video's pts are the timestamps), and the video
+//! must have at least as many frames as there are stems.
 
 use std::path::{Path, PathBuf};
 
@@ -49,6 +60,7 @@ struct Meta {
     description: Option<String>,
     models: Option<Vec<String>>,
     frame_rate: Option<f64>,
+    rgb: Option<String>,
 }
 
 #[derive(Clone, Debug)]
@@ -56,7 +68,8 @@ struct FrameFiles {
     stem: String,
     points: PathBuf,
     mask: Option<PathBuf>,
-    image: PathBuf,
+    /// None when the RGB comes from the folder's video.
+    image: Option<PathBuf>,
     detections: Option<PathBuf>,
     intrinsics: Option<PathBuf>,
 }
@@ -71,6 +84,8 @@ pub struct PrecomputedSource {
     period_ns: f64,
     default_intrinsics: Option<PathBuf>,
     frames: Vec<FrameFiles>,
+    /// The video named by `meta.json`'s `rgb`, with its spec as written.
+    video: Option<(String, std::sync::Arc<dyn FrameSource>)>,
 }
 
 impl PrecomputedSource {
@@ -88,14 +103,27 @@ impl PrecomputedSource {
         }
         names.sort();
         let has = |n: &str| names.binary_search_by(|x| x.as_str().cmp(n)).is_ok();
+        let meta: Meta = if has("meta.json") {
+            let p = dir.join("meta.json");
+            let text = std::fs::read_to_string(&p).map_err(|source| PerceptionError::Io { frame: None, path: p.clone(), source })?;
+            serde_json::from_str(&text).map_err(|e| PerceptionError::Manifest { path: p, reason: e.to_string() })?
+        } else {
+            Meta::default()
+        };
         let mut frames = Vec::new();
         for n in &names {
             let Some(stem) = n.strip_suffix(".points.npy") else { continue };
-            let image = ["png", "jpg", "jpeg", "PNG", "JPG", "JPEG"]
-                .iter()
-                .map(|ext| format!("{stem}.{ext}"))
-                .find(|f| has(f))
-                .ok_or_else(|| err(format!("frame {stem:?} has {n} but no {stem}.png / {stem}.jpg image")))?;
+            let image = ["png", "jpg", "jpeg", "PNG", "JPG", "JPEG"].iter().map(|ext| format!("{stem}.{ext}")).find(|f| has(f));
+            let image = match (image, &meta.rgb) {
+                (Some(f), None) => Some(dir.join(f)),
+                (None, Some(_)) => None,
+                (None, None) => return Err(err(format!("frame {stem:?} has {n} but no {stem}.png / {stem}.jpg image"))),
+                (Some(f), Some(v)) => {
+                    return Err(err(format!(
+                        "meta.json takes the RGB from {v:?}, but frame {stem:?} also has its own image {f}: keep one"
+                    )));
+                }
+            };
             let opt = |suffix: &str| {
                 let f = format!("{stem}{suffix}");
                 has(&f).then(|| dir.join(f))
@@ -104,7 +132,7 @@ impl PrecomputedSource {
                 stem: stem.to_string(),
                 points: dir.join(n),
                 mask: opt(".mask.npy"),
-                image: dir.join(image),
+                image,
                 detections: opt(".od.json"),
                 intrinsics: opt(".intrinsics.json"),
             });
@@ -112,12 +140,28 @@ impl PrecomputedSource {
         if frames.is_empty() {
             return Err(err("no frames: expected files named <stem>.points.npy".into()));
         }
-        let meta: Meta = if has("meta.json") {
-            let p = dir.join("meta.json");
-            let text = std::fs::read_to_string(&p).map_err(|source| PerceptionError::Io { frame: None, path: p.clone(), source })?;
-            serde_json::from_str(&text).map_err(|e| PerceptionError::Manifest { path: p, reason: e.to_string() })?
-        } else {
-            Meta::default()
+        let video = match &meta.rgb {
+            None => None,
+            Some(spec) => {
+                if meta.frame_rate.is_some() {
+                    return Err(err(format!(
+                        "meta.json: frame_rate and rgb {spec:?} are exclusive (the video's timestamps are used)"
+                    )));
+                }
+                let rest = spec.trim().strip_prefix("video:").ok_or_else(|| {
+                    err(format!("meta.json: rgb {spec:?} must be a video:PATH[@FPS] spec"))
+                })?;
+                let resolved = if Path::new(rest).is_absolute() { rest.to_string() } else { dir.join(rest).display().to_string() };
+                let source = crate::open_video(&resolved)?;
+                let n = source.len().unwrap_or(u64::MAX);
+                if n < frames.len() as u64 {
+                    return Err(err(format!(
+                        "meta.json: {spec:?} has {n} frames, fewer than the folder's {} point maps",
+                        frames.len()
+                    )));
+                }
+                Some((spec.clone(), std::sync::Arc::from(source)))
+            }
         };
         let rate = meta.frame_rate.unwrap_or(DEFAULT_PRECOMPUTED_FRAME_RATE);
         if !(rate.is_finite() && rate > 0.0) {
@@ -134,6 +178,7 @@ impl PrecomputedSource {
             models: meta.models.unwrap_or_default(),
             period_ns: 1e9 / rate,
             frames,
+            video,
         })
     }
 
@@ -154,6 +199,9 @@ impl FrameSource for PrecomputedSource {
         if let Some(d) = &self.description {
             description.push_str(": ");
             description.push_str(d);
+        }
+        if let Some((spec, _)) = &self.video {
+            description.push_str(&format!("; RGB and timestamps from {spec}"));
         }
         SourceInfo {
             spec: format!("precomputed:{}", self.dir.display()),
@@ -202,20 +250,40 @@ impl FrameSource for PrecomputedSource {
             }
         }
 
-        let image_bytes = read(id, &files.image)?;
-        let image = image::load_from_memory(&image_bytes).map_err(|e| decode_err(&files.image, e.to_string()))?;
-        if (image.width(), image.height()) != (width, height) {
-            return Err(PerceptionError::SizeMismatch {
-                frame: id,
-                what: "image",
-                path: files.image.clone(),
-                expected_width: width,
-                expected_height: height,
-                actual_width: image.width(),
-                actual_height: image.height(),
-            });
-        }
-        let rgb = image.into_rgb8().into_raw();
+        let (rgb, timestamp_ns) = match (&files.image, &self.video) {
+            (Some(path), _) => {
+                let image_bytes = read(id, path)?;
+                let image = image::load_from_memory(&image_bytes).map_err(|e| decode_err(path, e.to_string()))?;
+                if (image.width(), image.height()) != (width, height) {
+                    return Err(PerceptionError::SizeMismatch {
+                        frame: id,
+                        what: "image",
+                        path: path.clone(),
+                        expected_width: width,
+                        expected_height: height,
+                        actual_width: image.width(),
+                        actual_height: image.height(),
+                    });
+                }
+                (image.into_rgb8().into_raw(), (id as f64 * self.period_ns).round() as u64)
+            }
+            (None, Some((spec, video))) => {
+                let img = video.image(id)?;
+                if (img.width, img.height) != (width, height) {
+                    return Err(PerceptionError::SizeMismatch {
+                        frame: id,
+                        what: "video picture",
+                        path: PathBuf::from(spec),
+                        expected_width: width,
+                        expected_height: height,
+                        actual_width: img.width,
+                        actual_height: img.height,
+                    });
+                }
+                (img.rgb, img.timestamp_ns)
+            }
+            (None, None) => return Err(decode_err(&files.points, "no image".into())),
+        };
 
         let detections: Vec<Detection> = match &files.detections {
             Some(p) => {
@@ -240,7 +308,7 @@ impl FrameSource for PrecomputedSource {
 
         Ok(Frame {
             id,
-            timestamp_ns: (id as f64 * self.period_ns).round() as u64,
+            timestamp_ns,
             width,
             height,
             rgb,
@@ -283,8 +351,9 @@ fn parse_intrinsics(text: &str, width: u32, height: u32) -> Result<Intrinsics, S
     Ok(Intrinsics { fx: k[0][0] * w, fy: k[1][1] * h, cx: k[0][2] * w - 0.5, cy: k[1][2] * h - 0.5, width, height })
 }
 
-/// Least-squares pinhole fit `u = fx·x/z + cx`, `v = fy·y/z + cy` over the valid points.
-fn fit_intrinsics(points: &[[f32; 3]], mask: &[u8], width: u32, height: u32) -> Option<Intrinsics> {
+/// Least-squares pinhole fit `u = fx·x/z + cx`, `v = fy·y/z + cy` over the valid points (pixel `(u, v)` at
+/// index `v · width + u`); `None` with fewer than 16 valid points or a degenerate spread.
+pub fn fit_intrinsics(points: &[[f32; 3]], mask: &[u8], width: u32, height: u32) -> Option<Intrinsics> {
     let w = width as usize;
     // Sums for the two independent 1-D regressions.
     let (mut n, mut sa, mut su, mut saa, mut sau) = (0.0f64, 0.0, 0.0, 0.0, 0.0);

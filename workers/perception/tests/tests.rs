@@ -490,7 +490,10 @@ mod synthetic {
             "synthetic:1:640",
             "synthetic:1:0x0",
             "synthetic:1:64x48:extra",
-            "video:x",
+            "lidar:x",
+            "video:",
+            "video:clip.mp4@0",
+            "python:m:f@synthetic",
             "rgbd:",
         ] {
             let err = open_source(spec)

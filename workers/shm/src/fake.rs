@@ -60,6 +60,8 @@ pub fn fake_frame(id: u64, width: u32, height: u32, jpeg_bytes: usize) -> ShmFra
         rgb,
         rgb_encoding: RgbEncoding::Jpeg,
         detections,
+        context: std::sync::Arc::from(format!("fake context {}", id % 3).into_bytes()),
+        context_digest: id % 3,
     }
 }
 
@@ -91,6 +93,9 @@ pub fn compare(view: &FrameView<'_>, frame: &ShmFrame) -> Result<(), String> {
     let want: Vec<(&str, [u32; 4])> = frame.detections.iter().map(|(l, b)| (l.as_str(), b.map(f32::to_bits))).collect();
     if dets != want {
         return Err(format!("detections differ: {dets:?} != {want:?}"));
+    }
+    if view.context() != &frame.context[..] || view.context_digest() != frame.context_digest {
+        return Err("context differs".into());
     }
     Ok(())
 }

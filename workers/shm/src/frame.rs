@@ -1,5 +1,7 @@
 //! The owned frame the perception side hands to [`crate::FrameProducer::send`].
 
+use std::sync::Arc;
+
 use crate::layout::{FrameParts, RgbEncoding};
 
 /// One perception frame, owned (the producer keeps it until a planner acknowledges it, so it can be
@@ -21,6 +23,10 @@ pub struct ShmFrame {
     pub rgb_encoding: RgbEncoding,
     /// (label, [x1, y1, x2, y2] in pixels); at most 64, labels at most 64 UTF-8 bytes.
     pub detections: Vec<(String, [f32; 4])>,
+    /// Opaque bytes travelling with the frame (shared between the frames of one job, hence `Arc`).
+    pub context: Arc<[u8]>,
+    /// The caller's digest of `context` (echoed in the planner's ack).
+    pub context_digest: u64,
 }
 
 impl ShmFrame {
@@ -37,6 +43,8 @@ impl ShmFrame {
             rgb: &self.rgb,
             rgb_encoding: self.rgb_encoding,
             detections: &self.detections,
+            context: &self.context,
+            context_digest: self.context_digest,
         }
     }
 }

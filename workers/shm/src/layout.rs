@@ -7,13 +7,17 @@
 //! align 64     mask     H×W u8         (only when FLAG_HAS_MASK)
 //! align 64     rgb      rgb_len bytes  (JPEG, or raw H×W×3 RGB8; see `RgbEncoding`)
 //! align 64     detections  detection_count × DetectionRecord (84 bytes each, ≤ 64)
+//! align 64     context  context_len bytes (opaque to this crate: the worker puts the job spec here)
 //! align 64     end (= total_len)
 //! ```
 //!
 //! Every section starts on a 64-byte boundary of the payload and iceoryx2 aligns the payload itself to
 //! 64 bytes, so the point section can be viewed as `&[[f32; 3]]` with a checked `bytemuck` cast: the
-//! planner's `PointMap` borrows the shared-memory bytes directly. The layout is versioned three ways: the
-//! iceoryx2 payload type name (`vega.PerceptionFrame.v1`, checked when a port opens the service), the
+//! planner's `PointMap` borrows the shared-memory bytes directly. The context section and its 64-bit
+//! digest let a planner receive whatever it needs to process the frame (the job spec) with the frame
+//! itself, so a redelivered frame is self-contained and a planner re-parses the spec only when the digest
+//! changes. The layout is versioned three ways: the
+//! iceoryx2 payload type name (`vega.PerceptionFrame.v2`, checked when a port opens the service), the
 //! service name (which carries the same string) and the header's magic + version (checked per frame).
 
 use std::mem::MaybeUninit;
@@ -24,13 +28,17 @@ use vega_geometry::PointMap;
 use crate::ShmError;
 
 /// The payload type name; also the last component of every service name.
-pub const FRAME_TYPE_NAME: &str = "vega.PerceptionFrame.v1";
-/// The request type name (planner → perception).
-pub const REQUEST_TYPE_NAME: &str = "vega.FrameRequest.v1";
-/// `b"VEGAPFv1"` read as a little-endian u64.
-pub const MAGIC: u64 = u64::from_le_bytes(*b"VEGAPFv1");
+pub const FRAME_TYPE_NAME: &str = "vega.PerceptionFrame.v2";
+/// The request header type name (planner → perception).
+pub const REQUEST_TYPE_NAME: &str = "vega.FrameRequest.v2";
+/// The request payload type name: the result bytes an ack carries (opaque to this crate).
+pub const RESULT_TYPE_NAME: &str = "vega.FrameResult.v1";
+/// `b"VEGAPFv2"` read as a little-endian u64.
+pub const MAGIC: u64 = u64::from_le_bytes(*b"VEGAPFv2");
 /// Layout version carried in the header.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
+/// Largest context section (the job spec TOML is a few KB).
+pub const MAX_CONTEXT_BYTES: usize = 1 << 20;
 /// Most detections one frame carries.
 pub const MAX_DETECTIONS: usize = 64;
 /// Capacity of a detection label in UTF-8 bytes.
@@ -107,7 +115,11 @@ pub struct FrameHeader {
     pub flags: u32,
     /// 0 on first delivery, 1 on the first redelivery after a planner died, …
     pub delivery_attempt: u32,
-    pub reserved: [u64; 15],
+    pub context_offset: u64,
+    pub context_len: u64,
+    /// The producer's digest of the context bytes (identifies the job the frame belongs to).
+    pub context_digest: u64,
+    pub reserved: [u64; 12],
 }
 
 const _: () = assert!(std::mem::size_of::<FrameHeader>() == HEADER_BYTES);
@@ -142,6 +154,10 @@ pub struct FrameParts<'a> {
     pub rgb: &'a [u8],
     pub rgb_encoding: RgbEncoding,
     pub detections: &'a [(String, [f32; 4])],
+    /// Opaque bytes travelling with the frame (at most [`MAX_CONTEXT_BYTES`]).
+    pub context: &'a [u8],
+    /// The caller's digest of `context`; echoed in the ack so a result is matched to the right job.
+    pub context_digest: u64,
 }
 
 /// Byte offsets of one frame's sections.
@@ -151,23 +167,25 @@ pub struct SectionLayout {
     pub mask_offset: usize,
     pub rgb_offset: usize,
     pub detections_offset: usize,
+    pub context_offset: usize,
     pub total_len: usize,
 }
 
 /// Where each section of a frame of this shape goes.
-pub fn section_layout(pixels: usize, has_mask: bool, rgb_len: usize, detections: usize) -> SectionLayout {
+pub fn section_layout(pixels: usize, has_mask: bool, rgb_len: usize, detections: usize, context_len: usize) -> SectionLayout {
     let points_offset = HEADER_BYTES;
     let mask_offset = align_up(points_offset + pixels * 12);
     let rgb_offset = align_up(mask_offset + if has_mask { pixels } else { 0 });
     let detections_offset = align_up(rgb_offset + rgb_len);
-    let total_len = align_up(detections_offset + detections * DETECTION_BYTES);
-    SectionLayout { points_offset, mask_offset, rgb_offset, detections_offset, total_len }
+    let context_offset = align_up(detections_offset + detections * DETECTION_BYTES);
+    let total_len = align_up(context_offset + context_len);
+    SectionLayout { points_offset, mask_offset, rgb_offset, detections_offset, context_offset, total_len }
 }
 
 /// The payload size of the largest frame a service must carry (what a service is sized for).
-pub fn max_payload_bytes(max_width: u32, max_height: u32, max_rgb_bytes: usize) -> usize {
+pub fn max_payload_bytes(max_width: u32, max_height: u32, max_rgb_bytes: usize, max_context_bytes: usize) -> usize {
     let pixels = max_width as usize * max_height as usize;
-    section_layout(pixels, true, max_rgb_bytes, MAX_DETECTIONS).total_len
+    section_layout(pixels, true, max_rgb_bytes, MAX_DETECTIONS, max_context_bytes).total_len
 }
 
 impl FrameParts<'_> {
@@ -197,7 +215,10 @@ impl FrameParts<'_> {
                 return Err(bad(format!("label {label:?} has {} bytes (at most {LABEL_CAPACITY})", label.len())));
             }
         }
-        Ok(section_layout(pixels, self.mask.is_some(), self.rgb.len(), self.detections.len()))
+        if self.context.len() > MAX_CONTEXT_BYTES {
+            return Err(bad(format!("context of {} bytes (at most {MAX_CONTEXT_BYTES})", self.context.len())));
+        }
+        Ok(section_layout(pixels, self.mask.is_some(), self.rgb.len(), self.detections.len(), self.context.len()))
     }
 
     /// Writes the frame into `out` (at least `layout.total_len` bytes; bytes past it are left alone).
@@ -229,7 +250,10 @@ impl FrameParts<'_> {
             rgb_encoding: self.rgb_encoding as u32,
             flags: if self.mask.is_some() { FLAG_HAS_MASK } else { 0 },
             delivery_attempt,
-            reserved: [0; 15],
+            context_offset: layout.context_offset as u64,
+            context_len: self.context.len() as u64,
+            context_digest: self.context_digest,
+            reserved: [0; 12],
         };
         let mut w = Writer { out, pos: 0 };
         w.put(bytemuck::bytes_of(&header));
@@ -246,6 +270,8 @@ impl FrameParts<'_> {
             rec.label[..label.len()].copy_from_slice(label.as_bytes());
             w.put(bytemuck::bytes_of(&rec));
         }
+        w.pad_to(layout.context_offset);
+        w.put(self.context);
         w.pad_to(layout.total_len);
         debug_assert_eq!(w.pos, layout.total_len);
         Ok(layout.total_len)
@@ -313,6 +339,7 @@ pub struct FrameView<'a> {
     point_map: PointMap<'a>,
     rgb: &'a [u8],
     detections: &'a [DetectionRecord],
+    context: &'a [u8],
 }
 
 fn section<'a>(bytes: &'a [u8], offset: u64, len: usize, what: &str) -> Result<&'a [u8], ShmError> {
@@ -369,9 +396,14 @@ impl<'a> FrameView<'a> {
             let label = d.label.get(..len).ok_or_else(|| ShmError::Corrupt(format!("label length {len}")))?;
             std::str::from_utf8(label).map_err(|e| ShmError::Corrupt(format!("label is not UTF-8: {e}")))?;
         }
+        let context_len = usize::try_from(header.context_len)
+            .ok()
+            .filter(|&n| n <= MAX_CONTEXT_BYTES)
+            .ok_or_else(|| ShmError::Corrupt(format!("context_len {}", header.context_len)))?;
+        let context = section(bytes, header.context_offset, context_len, "context")?;
         let point_map = PointMap::new(header.width as usize, header.height as usize, points, mask)
             .map_err(|e| ShmError::Corrupt(format!("point map: {e}")))?;
-        Ok(Self { header, point_map, rgb, detections })
+        Ok(Self { header, point_map, rgb, detections, context })
     }
 
     pub fn header(&self) -> &'a FrameHeader {
@@ -431,6 +463,14 @@ impl<'a> FrameView<'a> {
     /// Detections as the pipeline's `FrameInput::detections` takes them (allocates the labels).
     pub fn detections_owned(&self) -> Vec<(String, [f32; 4])> {
         self.detections().map(|(l, b)| (l.to_string(), b)).collect()
+    }
+    /// The context bytes the producer attached (the job spec, for the worker), borrowed.
+    pub fn context(&self) -> &'a [u8] {
+        self.context
+    }
+    /// The producer's digest of [`Self::context`].
+    pub fn context_digest(&self) -> u64 {
+        self.header.context_digest
     }
     /// The address range of the payload bytes the view borrows (for zero-copy checks).
     pub fn points_ptr_range(&self) -> std::ops::Range<usize> {

@@ -1,9 +1,14 @@
 //! The iceoryx2 request-response service that hands frames from one perception process to many planners.
 //!
-//! Protocol (one service per perception instance, `vega/shm/<instance>/vega.PerceptionFrame.v1`):
+//! Protocol (one service per perception instance, `vega/shm/<instance>/vega.PerceptionFrame.v2`):
 //! * The perception process is the only **server** (`max_servers = 1`); every planner is a **client**.
 //! * A planner keeps `prefetch` requests outstanding. Each request asks for one frame and may carry the
-//!   ack of a frame it finished; the server answers each request with exactly one response: a frame, or
+//!   ack of a frame it finished **with that frame's result** (opaque bytes in the request's payload, in
+//!   the planner's own shared-memory segment; the producer copies them out once, into
+//!   [`FrameProducer::take_result`]). An ack names the frame id and the frame's context digest, so a late
+//!   result of another job's frame with the same id is ignored. The ack *is* the result: a frame is done
+//!   exactly when its result has arrived, so there is no window in which one exists without the other.
+//!   The server answers each request with exactly one response: a frame, or
 //!   `End` once every frame of the run is acknowledged. **Load balancing** is work pulling: a frame goes
 //!   to the oldest waiting request, so a planner gets frames exactly as fast as it finishes them.
 //! * **Backpressure**: the server holds at most `queue_depth` unsent frames; `FrameProducer::send` blocks
@@ -16,13 +21,18 @@
 //!   `delivery_attempt + 1` (optionally also frames a live planner held longer than `ack_timeout`).
 //!   After `max_attempts` deliveries a frame is given up and reported in
 //!   [`ProducerStats::failed`] (never silently).
+//! * A run need not end: the worker's perception process serves shard after shard on one producer
+//!   (`enqueue`/`poll`/`take_result`, `abandon` when a lease is lost) and calls `finish` only on exit.
 //! * A planner leaves with `close()`: a goodbye request that the server answers after it has processed
 //!   every earlier ack (requests of one client arrive in order), so no acked frame is redelivered.
 //! * Both sides run the dead-node cleanup when they start, so a restarted process never meets a dead
 //!   peer's stale ports; a planner notices a dead producer the same way (no server left on the service).
 //!
-//! The response payload is a `[FrameWord]` slice (u64 words, type name `vega.PerceptionFrame.v1`) with
-//! 64-byte payload alignment, holding the [`crate::layout`] bytes. The server's data segment is sized to
+//! The response payload is a `[FrameWord]` slice (u64 words, type name `vega.PerceptionFrame.v2`) with
+//! 64-byte payload alignment, holding the [`crate::layout`] bytes. A request is a [`FrameRequest`] user
+//! header and a `[ResultWord]` payload (`vega.FrameResult.v1`, at least one word) whose first
+//! `result_len` bytes are the result; the client's segment starts at `initial_result_bytes` per request
+//! and grows (power of two) for larger results. The server's data segment is sized to
 //! the in-flight bound (not iceoryx2's default over-provisioning): `(max_planners × prefetch + 1)` chunks
 //! of `max_payload_bytes`.
 #![allow(unsafe_code)]
@@ -49,18 +59,31 @@ use crate::layout::{self, FRAME_TYPE_NAME, FrameView, PayloadKind};
 /// another version fails to open the service instead of misreading it.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
-#[type_name("vega.PerceptionFrame.v1")]
+#[type_name("vega.PerceptionFrame.v2")]
 pub struct FrameWord {
     pub bits: u64,
 }
 
-/// Planner → perception: "send me a frame", optionally acknowledging a finished one.
+/// One 8-byte word of a request payload (the result an ack carries).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+#[type_name("vega.FrameResult.v1")]
+pub struct ResultWord {
+    pub bits: u64,
+}
+
+/// Planner → perception (the request's user header): "send me a frame", optionally acknowledging a
+/// finished one whose result is the request's payload.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("vega.FrameRequest.v1")]
+#[type_name("vega.FrameRequest.v2")]
 pub struct FrameRequest {
     /// The frame this request acknowledges (valid with `REQ_ACK`).
     pub ack_frame_id: u64,
+    /// The acknowledged frame's context digest (as it was delivered).
+    pub ack_context_digest: u64,
+    /// Meaningful bytes of the payload (the result); 0 for none.
+    pub result_len: u64,
     /// `REQ_*` bits.
     pub flags: u32,
     pub reserved: u32,
@@ -75,9 +98,10 @@ pub const REQ_BYE: u32 = 4;
 
 type Svc = ipc_threadsafe::Service;
 type Words = [FrameWord];
-type Factory = PortFactory<Svc, FrameRequest, (), Words, ()>;
-type Active = ActiveRequest<Svc, FrameRequest, (), Words, ()>;
-type Pending = PendingResponse<Svc, FrameRequest, (), Words, ()>;
+type ReqWords = [ResultWord];
+type Factory = PortFactory<Svc, ReqWords, FrameRequest, Words, ()>;
+type Active = ActiveRequest<Svc, ReqWords, FrameRequest, Words, ()>;
+type Pending = PendingResponse<Svc, ReqWords, FrameRequest, Words, ()>;
 type Resp = Response<Svc, Words, ()>;
 
 /// Defaults (one place).
@@ -88,6 +112,12 @@ pub const DEFAULT_PREFETCH: usize = 2;
 pub const DEFAULT_QUEUE_DEPTH: usize = 1;
 pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
 pub const DEFAULT_LIVENESS_PERIOD: Duration = Duration::from_millis(25);
+/// Largest `prefetch` a planner may use (the service is sized for it, whoever creates it).
+pub const MAX_PREFETCH: usize = 32;
+/// Default context capacity of a frame (the job spec TOML is a few KB).
+pub const DEFAULT_MAX_CONTEXT_BYTES: usize = 64 << 10;
+/// A planner's request chunks start this large and grow for larger results.
+pub const DEFAULT_INITIAL_RESULT_BYTES: usize = 1 << 20;
 /// Longest sleep between polls while waiting (waits start with 20 µs and double up to this).
 pub const MAX_POLL_SLEEP: Duration = Duration::from_micros(500);
 
@@ -116,6 +146,16 @@ pub struct ShmConfig {
     /// slow planner is not a dead one. With a timeout, delivery is at-least-once: a late ack of the first
     /// holder is still accepted and the frame may be computed twice (identically, by determinism).
     pub ack_timeout: Option<Duration>,
+    /// Largest context section of a frame.
+    pub max_context_bytes: usize,
+    /// Frames the producer may have in flight at once (response chunks − 1); `None`:
+    /// `max_planners × prefetch`. Planners asking for more simply wait for a chunk (backpressure).
+    pub max_in_flight: Option<usize>,
+    /// Initial size of a planner's request chunks (the result an ack carries; they grow when needed).
+    pub initial_result_bytes: usize,
+    /// Let iceoryx2 handle SIGINT/SIGTERM (waits then fail with [`ShmError::Interrupted`]). Turn off
+    /// when the process handles the signals itself (the worker's perception role, under tokio).
+    pub handle_signals: bool,
 }
 
 impl Default for ShmConfig {
@@ -131,6 +171,10 @@ impl Default for ShmConfig {
             max_attempts: DEFAULT_MAX_ATTEMPTS,
             liveness_period: DEFAULT_LIVENESS_PERIOD,
             ack_timeout: None,
+            max_context_bytes: DEFAULT_MAX_CONTEXT_BYTES,
+            max_in_flight: None,
+            initial_result_bytes: DEFAULT_INITIAL_RESULT_BYTES,
+            handle_signals: true,
         }
     }
 }
@@ -148,12 +192,12 @@ impl ShmConfig {
 
     /// Bytes of the largest payload.
     pub fn max_payload_bytes(&self) -> usize {
-        layout::max_payload_bytes(self.max_width, self.max_height, self.max_rgb_bytes)
+        layout::max_payload_bytes(self.max_width, self.max_height, self.max_rgb_bytes, self.max_context_bytes)
     }
 
-    /// Response chunks the producer preallocates: every planner's outstanding requests plus one loan.
+    /// Response chunks the producer preallocates: the frames in flight plus one loan.
     pub fn response_chunks(&self) -> usize {
-        self.max_planners * self.prefetch + 1
+        self.max_in_flight.unwrap_or(self.max_planners * self.prefetch).max(1) + 1
     }
 
     /// Approximate shared memory the producer maps for frames (the data segment).
@@ -168,6 +212,12 @@ impl ShmConfig {
         if self.max_planners == 0 || self.prefetch == 0 || self.queue_depth == 0 || self.max_attempts == 0 {
             return Err(ShmError::Config("max_planners, prefetch, queue_depth and max_attempts must be ≥ 1".into()));
         }
+        if self.prefetch > MAX_PREFETCH {
+            return Err(ShmError::Config(format!("prefetch {} exceeds {MAX_PREFETCH}", self.prefetch)));
+        }
+        if self.max_context_bytes > layout::MAX_CONTEXT_BYTES {
+            return Err(ShmError::Config(format!("max_context_bytes exceeds {}", layout::MAX_CONTEXT_BYTES)));
+        }
         if self.max_width == 0 || self.max_height == 0 {
             return Err(ShmError::Config("max_width and max_height must be ≥ 1".into()));
         }
@@ -175,25 +225,31 @@ impl ShmConfig {
     }
 }
 
-fn create_node(role: &str) -> Result<Node<Svc>, ShmError> {
+fn create_node(role: &str, handle_signals: bool) -> Result<Node<Svc>, ShmError> {
     // iceoryx2 warns on stderr that it runs without a config file; keep its log to errors unless the
     // user asks for more with IOX2_LOG_LEVEL.
     static QUIET: std::sync::Once = std::sync::Once::new();
     QUIET.call_once(|| set_log_level_from_env_or(LogLevel::Error));
     let name = NodeName::new(role).map_err(|e| ShmError::ipc("node name", e))?;
-    NodeBuilder::new().name(&name).create::<Svc>().map_err(|e| ShmError::ipc("node create", e))
+    let mode = if handle_signals { SignalHandlingMode::HandleTerminationRequests } else { SignalHandlingMode::Disabled };
+    NodeBuilder::new()
+        .name(&name)
+        .signal_handling_mode(mode)
+        .create::<Svc>()
+        .map_err(|e| ShmError::ipc("node create", e))
 }
 
 fn open_service(node: &Node<Svc>, cfg: &ShmConfig) -> Result<Factory, ShmError> {
     let name = ServiceName::new(&cfg.service_name()).map_err(|e| ShmError::ipc("service name", e))?;
     let align = Alignment::new(layout::SECTION_ALIGN).ok_or_else(|| ShmError::Config("alignment".into()))?;
     node.service_builder(&name)
-        .request_response::<FrameRequest, Words>()
+        .request_response::<ReqWords, Words>()
+        .request_user_header::<FrameRequest>()
         .response_payload_alignment(align)
         .enable_safe_overflow_for_requests(false)
         .enable_safe_overflow_for_responses(false)
         .enable_fire_and_forget_requests(false)
-        .max_active_requests_per_client(cfg.prefetch + 1)
+        .max_active_requests_per_client(MAX_PREFETCH + 1)
         .max_loaned_requests(2)
         .max_response_buffer_size(2)
         .max_borrowed_responses_per_pending_response(1)
@@ -221,11 +277,20 @@ impl Backoff {
     }
 }
 
-fn as_bytes_uninit(words: &mut [MaybeUninit<FrameWord>]) -> &mut [MaybeUninit<u8>] {
+fn as_bytes_uninit<W: bytemuck::Pod>(words: &mut [MaybeUninit<W>]) -> &mut [MaybeUninit<u8>] {
     let len = std::mem::size_of_val(words);
     // SAFETY: same memory region, `MaybeUninit<u8>` has alignment 1 and no validity requirement, and the
     // returned slice borrows `words` mutably for its whole life, so there is no aliasing.
     unsafe { std::slice::from_raw_parts_mut(words.as_mut_ptr().cast::<MaybeUninit<u8>>(), len) }
+}
+
+/// A frame's result as its planner acknowledged it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FrameResult {
+    pub frame_id: u64,
+    pub context_digest: u64,
+    /// The result bytes (copied out of the planner's request).
+    pub bytes: Vec<u8>,
 }
 
 /// Counters of a producer's run.
@@ -239,6 +304,10 @@ pub struct ProducerStats {
     pub failed: Vec<u64>,
     /// Dead iceoryx2 nodes this producer cleaned up (at start and while running).
     pub dead_nodes_cleaned: u64,
+    /// Acks whose result length exceeded their payload (the frame was delivered again).
+    pub corrupt_acks: u64,
+    /// Acks of frames no longer queued or in flight (abandoned, or another job's), ignored.
+    pub stale_acks: u64,
 }
 
 struct InFlight {
@@ -253,12 +322,13 @@ pub struct FrameProducer {
     cfg: ShmConfig,
     node: Node<Svc>,
     service: Factory,
-    server: Server<Svc, FrameRequest, (), Words, ()>,
+    server: Server<Svc, ReqWords, FrameRequest, Words, ()>,
     waiting: VecDeque<Active>,
     control: VecDeque<(Active, PayloadKind)>,
     queue: VecDeque<(ShmFrame, u32)>,
     in_flight: BTreeMap<u64, InFlight>,
     recycled: Vec<ShmFrame>,
+    results: VecDeque<FrameResult>,
     ended: bool,
     last_liveness: Instant,
     stats: ProducerStats,
@@ -269,7 +339,7 @@ impl FrameProducer {
     /// Cleans up dead nodes, opens (or creates) the instance's service and becomes its only server.
     pub fn create(cfg: &ShmConfig) -> Result<Self, ShmError> {
         cfg.validate()?;
-        let node = create_node("vega-perception")?;
+        let node = create_node("vega-perception", cfg.handle_signals)?;
         let cleaned = node.try_cleanup_dead_nodes();
         let service = open_service(&node, cfg)?;
         if service.dynamic_config().number_of_servers() > 0 {
@@ -300,6 +370,7 @@ impl FrameProducer {
             queue: VecDeque::new(),
             in_flight: BTreeMap::new(),
             recycled: Vec::new(),
+            results: VecDeque::new(),
             ended: false,
             last_liveness: Instant::now(),
             stats: ProducerStats { dead_nodes_cleaned: cleaned.cleanups, ..Default::default() },
@@ -338,6 +409,38 @@ impl FrameProducer {
     /// Queues `frame` and blocks (pumping) while more than `queue_depth` frames wait for a planner.
     /// On `Timeout` the frame stays queued: nothing is lost, call `send`/`finish` again.
     pub fn send(&mut self, frame: ShmFrame, timeout: Duration) -> Result<(), ShmError> {
+        self.enqueue(frame)?;
+        self.pump_until(timeout, "a planner to take a frame", |p| p.queue.len() <= p.cfg.queue_depth)
+    }
+
+    /// Frames queued or in flight (not yet acknowledged).
+    pub fn pending(&self) -> usize {
+        self.queue.len() + self.in_flight.len()
+    }
+
+    /// The next acknowledged frame's result, in arrival order.
+    pub fn take_result(&mut self) -> Option<FrameResult> {
+        self.results.pop_front()
+    }
+
+    /// Forgets every queued and in-flight frame and every untaken result (a lost lease); returns how many
+    /// frames were dropped. Planners still working on them finish, and their acks are ignored.
+    pub fn abandon(&mut self) -> usize {
+        let n = self.pending();
+        self.queue.clear();
+        self.in_flight.clear();
+        self.results.clear();
+        n
+    }
+
+    /// Sleeps up to `d` (or until a signal, when the config handles them).
+    pub fn wait(&self, d: Duration) -> Result<(), ShmError> {
+        self.node.wait(d).map_err(|_| ShmError::Interrupted)
+    }
+
+    /// Queues `frame` without waiting (the caller pumps with [`Self::poll`]); the queue may grow past
+    /// `queue_depth`, so bound it with [`Self::queued`].
+    pub fn enqueue(&mut self, frame: ShmFrame) -> Result<(), ShmError> {
         if self.ended {
             return Err(ShmError::InvalidFrame { frame_id: frame.id, reason: "producer already finished".into() });
         }
@@ -351,8 +454,14 @@ impl FrameProducer {
         if self.in_flight.contains_key(&frame.id) || self.queue.iter().any(|(f, _)| f.id == frame.id) {
             return Err(ShmError::DuplicateFrame(frame.id));
         }
+        if frame.context.len() > self.cfg.max_context_bytes {
+            return Err(ShmError::InvalidFrame {
+                frame_id: frame.id,
+                reason: format!("context of {} bytes exceeds the service's {}", frame.context.len(), self.cfg.max_context_bytes),
+            });
+        }
         self.queue.push_back((frame, 0));
-        self.pump_until(timeout, "a planner to take a frame", |p| p.queue.len() <= p.cfg.queue_depth)
+        Ok(())
     }
 
     /// One non-blocking round: read requests and acks, look for dead planners, hand out queued frames.
@@ -412,18 +521,40 @@ impl FrameProducer {
         let mut any = false;
         while let Some(req) = self.server.receive().map_err(|e| ShmError::ipc("server receive", e))? {
             any = true;
-            let r = *req.payload();
+            let r = *req.user_header();
             if r.flags & REQ_ACK != 0 {
-                let id = r.ack_frame_id;
-                let done = match self.in_flight.remove(&id) {
-                    Some(f) => Some(f.frame),
+                let (id, digest) = (r.ack_frame_id, r.ack_context_digest);
+                let payload: &[u8] = bytemuck::cast_slice(req.payload());
+                let result = usize::try_from(r.result_len).ok().and_then(|n| payload.get(..n));
+                let ours = self.in_flight.get(&id).is_some_and(|f| f.frame.context_digest == digest);
+                if result.is_none() && ours {
+                    // A result that does not fit its own request: deliver the frame again.
+                    self.stats.corrupt_acks += 1;
+                    self.requeue_where(|f| f.frame.id == id);
+                }
+                let done = match result {
+                    None => None,
+                    Some(_) if ours => self.in_flight.remove(&id).map(|f| f.frame),
                     // A late ack of a frame already queued again after an ack timeout.
-                    None => self.queue.iter().position(|(f, _)| f.id == id).and_then(|i| self.queue.remove(i)).map(|q| q.0),
+                    Some(_) => self
+                        .queue
+                        .iter()
+                        .position(|(f, _)| f.id == id && f.context_digest == digest)
+                        .and_then(|i| self.queue.remove(i))
+                        .map(|q| q.0),
                 };
-                if let Some(frame) = done {
-                    self.stats.acked += 1;
-                    if self.recycled.len() < self.cfg.queue_depth + 1 {
-                        self.recycled.push(frame);
+                match (done, result) {
+                    (Some(frame), Some(bytes)) => {
+                        self.stats.acked += 1;
+                        self.results.push_back(FrameResult { frame_id: id, context_digest: digest, bytes: bytes.to_vec() });
+                        if self.recycled.len() < self.cfg.queue_depth + 1 {
+                            self.recycled.push(frame);
+                        }
+                    }
+                    _ => {
+                        if result.is_some() {
+                            self.stats.stale_acks += 1;
+                        }
                     }
                 }
             }
@@ -446,7 +577,7 @@ impl FrameProducer {
     fn respond_control(&self, req: &Active, kind: PayloadKind) -> Result<(), ShmError> {
         let words = layout::HEADER_BYTES / 8;
         let mut resp = req.loan_slice_uninit(words).map_err(|e| ShmError::ipc("loan", e))?;
-        layout::encode_control(as_bytes_uninit(resp.payload_mut()), kind)?;
+        layout::encode_control(as_bytes_uninit::<FrameWord>(resp.payload_mut()), kind)?;
         // SAFETY: `encode_control` wrote all HEADER_BYTES bytes, i.e. every word of the loan.
         let resp = unsafe { resp.assume_init() };
         resp.send().map_err(|e| ShmError::ipc("send", e))
@@ -534,7 +665,7 @@ impl FrameProducer {
                     break;
                 }
             };
-            if let Err(e) = parts.encode_into(as_bytes_uninit(resp.payload_mut()), attempt) {
+            if let Err(e) = parts.encode_into(as_bytes_uninit::<FrameWord>(resp.payload_mut()), attempt) {
                 // Cannot happen for a frame `send` validated against the service's size; keep it anyway.
                 self.queue.push_front((frame, attempt));
                 self.waiting.push_front(req);
@@ -572,11 +703,17 @@ const _: () = {
 pub struct ReceivedFrame {
     response: Resp,
     id: u64,
+    context_digest: u64,
 }
 
 impl ReceivedFrame {
     pub fn id(&self) -> u64 {
         self.id
+    }
+
+    /// The frame's context digest (echoed in its ack).
+    pub fn context_digest(&self) -> u64 {
+        self.context_digest
     }
 
     /// The payload bytes, in the shared-memory segment.
@@ -603,21 +740,38 @@ pub struct FrameConsumer {
     cfg: ShmConfig,
     node: Node<Svc>,
     service: Factory,
-    client: Client<Svc, FrameRequest, (), Words, ()>,
+    client: Client<Svc, ReqWords, FrameRequest, Words, ()>,
     outstanding: Vec<Pending>,
     held: usize,
     ended: bool,
+    last_check: Instant,
     stats: ConsumerStats,
+}
+
+/// What [`FrameConsumer::try_next`] found.
+pub enum Next {
+    /// A frame to work on.
+    Frame(ReceivedFrame),
+    /// Nothing yet.
+    Empty,
+    /// The producer finished: no frame will come.
+    End,
 }
 
 impl FrameConsumer {
     /// Cleans up dead nodes, opens the instance's service and waits (up to `timeout`) for its producer.
     pub fn connect(cfg: &ShmConfig, timeout: Duration) -> Result<Self, ShmError> {
         cfg.validate()?;
-        let node = create_node("vega-planner")?;
+        let node = create_node("vega-planner", cfg.handle_signals)?;
         let cleaned = node.try_cleanup_dead_nodes();
         let service = open_service(&node, cfg)?;
-        let client = service.client_builder().create().map_err(|e| ShmError::ipc("client create", e))?;
+        let client = service
+            .client_builder()
+            .max_active_requests(cfg.prefetch + 1)
+            .initial_max_slice_len(cfg.initial_result_bytes.div_ceil(8).max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| ShmError::ipc("client create", e))?;
         let mut me = Self {
             cfg: cfg.clone(),
             node,
@@ -626,6 +780,7 @@ impl FrameConsumer {
             outstanding: Vec::new(),
             held: 0,
             ended: false,
+            last_check: Instant::now(),
             stats: ConsumerStats { dead_nodes_cleaned: cleaned.cleanups, ..Default::default() },
         };
         let t0 = Instant::now();
@@ -637,7 +792,7 @@ impl FrameConsumer {
             backoff.wait(&me.node)?;
         }
         for _ in 0..cfg.prefetch {
-            me.request(FrameRequest { flags: REQ_WANT, ..Default::default() }, timeout.saturating_sub(t0.elapsed()))?;
+            me.request(FrameRequest { flags: REQ_WANT, ..Default::default() }, &[], timeout.saturating_sub(t0.elapsed()))?;
         }
         Ok(me)
     }
@@ -659,12 +814,21 @@ impl FrameConsumer {
         }
     }
 
-    /// Sends a request, retrying while the connection to the (just started) server is not yet there.
-    fn request(&mut self, r: FrameRequest, timeout: Duration) -> Result<(), ShmError> {
+    /// Sends a request carrying `result`, retrying while the connection to the (just started) server is
+    /// not yet there.
+    fn request(&mut self, r: FrameRequest, result: &[u8], timeout: Duration) -> Result<(), ShmError> {
         let t0 = Instant::now();
         let mut backoff = Backoff::new();
+        let words = result.len().div_ceil(8).max(1);
         loop {
-            let pending = self.client.send_copy(r).map_err(|e| ShmError::ipc("request send", e))?;
+            let mut req = self.client.loan_slice_uninit(words).map_err(|e| ShmError::ipc("request loan", e))?;
+            *req.user_header_mut() = FrameRequest { result_len: result.len() as u64, ..r };
+            let bytes = as_bytes_uninit::<ResultWord>(req.payload_mut());
+            bytes[..result.len()].write_copy_of_slice(result);
+            bytes[result.len()..].fill(MaybeUninit::new(0));
+            // SAFETY: every byte of the loaned words was written just above (the result, then zeros).
+            let req = unsafe { req.assume_init() };
+            let pending = req.send().map_err(|e| ShmError::ipc("request send", e))?;
             if pending.number_of_server_connections() > 0 {
                 self.outstanding.push(pending);
                 return Ok(());
@@ -686,46 +850,13 @@ impl FrameConsumer {
     /// The next frame, or `None` once the producer has sent every frame and all were acknowledged.
     /// `ProducerGone` when the producer exited or died; `Timeout` when nothing came within `timeout`.
     pub fn next(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, ShmError> {
-        if self.ended {
-            return Ok(None);
-        }
         let t0 = Instant::now();
-        let mut last_check = Instant::now();
         let mut backoff = Backoff::new();
         loop {
-            let mut i = 0;
-            while i < self.outstanding.len() {
-                if let Some(resp) = self.outstanding[i].receive().map_err(|e| ShmError::ipc("receive", e))? {
-                    self.outstanding.swap_remove(i);
-                    let bytes: &[u8] = bytemuck::cast_slice(resp.payload());
-                    let (header, kind) = layout::read_header(bytes)?;
-                    match kind {
-                        PayloadKind::Frame => {
-                            let id = header.frame_id;
-                            FrameView::parse(bytes)?;
-                            self.held += 1;
-                            self.stats.received += 1;
-                            return Ok(Some(ReceivedFrame { response: resp, id }));
-                        }
-                        PayloadKind::End => {
-                            self.ended = true;
-                            self.outstanding.clear();
-                            return Ok(None);
-                        }
-                        PayloadKind::Ack => continue,
-                    }
-                }
-                i += 1;
-            }
-            if last_check.elapsed() >= self.cfg.liveness_period {
-                last_check = Instant::now();
-                let dropped = self.outstanding.iter().any(|p| !p.is_connected() && !p.has_response());
-                if self.producer_gone() || dropped {
-                    return Err(ShmError::ProducerGone { instance: self.cfg.instance.clone() });
-                }
-                if self.outstanding.is_empty() && self.held == 0 {
-                    self.request(FrameRequest { flags: REQ_WANT, ..Default::default() }, timeout)?;
-                }
+            match self.try_next()? {
+                Next::Frame(f) => return Ok(Some(f)),
+                Next::End => return Ok(None),
+                Next::Empty => {}
             }
             if t0.elapsed() >= timeout {
                 return Err(ShmError::Timeout { what: "a frame", waited: t0.elapsed() });
@@ -734,14 +865,74 @@ impl FrameConsumer {
         }
     }
 
+    /// One non-blocking look for a frame (and, every `liveness_period`, for a dead producer).
+    pub fn try_next(&mut self) -> Result<Next, ShmError> {
+        if self.ended {
+            return Ok(Next::End);
+        }
+        let mut i = 0;
+        while i < self.outstanding.len() {
+            if let Some(resp) = self.outstanding[i].receive().map_err(|e| ShmError::ipc("receive", e))? {
+                self.outstanding.swap_remove(i);
+                let bytes: &[u8] = bytemuck::cast_slice(resp.payload());
+                let (header, kind) = layout::read_header(bytes)?;
+                match kind {
+                    PayloadKind::Frame => {
+                        let (id, context_digest) = (header.frame_id, header.context_digest);
+                        FrameView::parse(bytes)?;
+                        self.held += 1;
+                        self.stats.received += 1;
+                        return Ok(Next::Frame(ReceivedFrame { response: resp, id, context_digest }));
+                    }
+                    PayloadKind::End => {
+                        self.ended = true;
+                        self.outstanding.clear();
+                        return Ok(Next::End);
+                    }
+                    PayloadKind::Ack => continue,
+                }
+            }
+            i += 1;
+        }
+        if self.last_check.elapsed() >= self.cfg.liveness_period {
+            self.last_check = Instant::now();
+            let dropped = self.outstanding.iter().any(|p| !p.is_connected() && !p.has_response());
+            if self.producer_gone() || dropped {
+                return Err(ShmError::ProducerGone { instance: self.cfg.instance.clone() });
+            }
+            if self.outstanding.is_empty() && self.held == 0 {
+                let t = self.cfg.liveness_period * 40;
+                self.request(FrameRequest { flags: REQ_WANT, ..Default::default() }, &[], t)?;
+            }
+        }
+        Ok(Next::Empty)
+    }
+
+    /// Sleeps up to `d` (or until a signal, when the config handles them).
+    pub fn wait(&self, d: Duration) -> Result<(), ShmError> {
+        self.node.wait(d).map_err(|_| ShmError::Interrupted)
+    }
+
+    /// Frames received and not yet acknowledged.
+    pub fn held(&self) -> usize {
+        self.held
+    }
+
     /// Releases the frame's shared memory and acknowledges it (with the request for the next frame).
     pub fn ack(&mut self, frame: ReceivedFrame, timeout: Duration) -> Result<(), ShmError> {
-        let id = frame.id;
+        self.ack_with(frame, &[], timeout)
+    }
+
+    /// Releases the frame's shared memory and acknowledges it with its `result` (copied into this
+    /// planner's request; the producer hands it out through [`FrameProducer::take_result`]).
+    pub fn ack_with(&mut self, frame: ReceivedFrame, result: &[u8], timeout: Duration) -> Result<(), ShmError> {
+        let (id, digest) = (frame.id, frame.context_digest);
         drop(frame);
         self.held = self.held.saturating_sub(1);
         self.prune_after_end();
         let flags = if self.ended { REQ_ACK } else { REQ_ACK | REQ_WANT };
-        self.request(FrameRequest { ack_frame_id: id, flags, reserved: 0 }, timeout)?;
+        let r = FrameRequest { ack_frame_id: id, ack_context_digest: digest, flags, ..Default::default() };
+        self.request(r, result, timeout)?;
         self.stats.acked += 1;
         Ok(())
     }
@@ -751,7 +942,7 @@ impl FrameConsumer {
     pub fn close(mut self, timeout: Duration) -> Result<ConsumerStats, ShmError> {
         let t0 = Instant::now();
         self.prune_after_end();
-        match self.request(FrameRequest { flags: REQ_BYE, ..Default::default() }, timeout) {
+        match self.request(FrameRequest { flags: REQ_BYE, ..Default::default() }, &[], timeout) {
             Ok(()) => {}
             Err(ShmError::ProducerGone { .. }) => return Ok(self.stats),
             Err(e) => return Err(e),

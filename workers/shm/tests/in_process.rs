@@ -44,7 +44,7 @@ fn corrupt_payloads_are_typed_errors_not_panics() {
     bad[0] ^= 1;
     assert!(corrupt(&bad), "magic");
     let mut bad = buf.clone();
-    bad[8] = 2;
+    bad[8] = 9;
     assert!(corrupt(&bad), "version");
     // rgb_len (offset 104) pointing past the end.
     let mut bad = buf.clone();
@@ -185,7 +185,8 @@ fn handoff_bench_runs_and_confirms_zero_copy() {
     let r = bench_handoff(&p).unwrap();
     assert!(r.planner_zero_copy);
     assert_eq!(r.planner_frames_checked, 2 * 22);
-    assert_eq!(r.payload_bytes, layout::section_layout(640 * 480, true, 60_000, 1).total_len);
+    let ctx = fake_frame(0, 640, 480, 60_000).context.len();
+    assert_eq!(r.payload_bytes, layout::section_layout(640 * 480, true, 60_000, 1, ctx).total_len);
     assert!(r.copy_mean_us > 0.0 && r.shm_roundtrip_mean_us > 0.0 && r.shm_pipelined_us_per_frame > 0.0);
     println!("{}", r.to_json());
 }

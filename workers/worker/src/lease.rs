@@ -7,12 +7,16 @@
 //!   side renews every third of the lease and cancels the run (through its `AtomicBool`) when the
 //!   coordinator says the lease is gone, or when no renewal got through before the lease's deadline (the
 //!   coordinator is unreachable: abandon the shard, it will be given to someone else).
+//! - A finished shard is handed over (upload, completion) in the background while the next shard is
+//!   leased and computed, so the cores never wait on the network or the disk; at most one delivery is in
+//!   flight. Progress is published every [`PROGRESS_INTERVAL`] (informational), renewals go every third
+//!   of the lease.
 //! - A finished shard is always offered, even after its lease was lost: the coordinator takes the first
 //!   completion of a shard and ignores later ones (same bytes by determinism, digests compared).
 //! - The worker's presence is a Zenoh liveliness token `vega/<cluster>/worker/<id>`: when the process dies
 //!   its token vanishes and the coordinator requeues its shards at once.
-//! - This module mirrors the coordinator's wire types in [`wire`] (JSON, checked against the coordinator's
-//!   own in the coordinator's tests) so that `vega-worker` does not depend on `vega-coordinator`.
+//! - The wire types and keys are `vega_proto::wire`'s, the same definitions the coordinator uses, so
+//!   `vega-worker` does not depend on `vega-coordinator`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,159 +27,7 @@ use std::time::{Duration, Instant};
 use vega_proto::spec::{JobSpec, ShardPlan};
 use zenoh::qos::CongestionControl;
 
-/// The coordinator's wire types this loop uses (see `vega_coordinator::protocol`).
-pub mod wire {
-    use serde::{Deserialize, Serialize};
-    use std::collections::BTreeMap;
-
-    pub const PROTOCOL_VERSION: u32 = 1;
-    pub const CHUNK_SIZE: usize = 1 << 20;
-
-    pub fn rpc(cluster: &str, method: &str) -> String {
-        format!("{}/coord/{method}", vega_proto::keys::cluster_prefix(cluster))
-    }
-    pub fn upload(cluster: &str, job: u64, shard: u32) -> String {
-        format!(
-            "{}/upload/{}",
-            vega_proto::keys::job_prefix(cluster, &job.to_string()),
-            vega_proto::keys::shard_segment(shard)
-        )
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-    #[serde(rename_all = "snake_case")]
-    pub enum RpcReply<T> {
-        Ok(T),
-        Err(RpcError),
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct RpcError {
-        pub code: String,
-        pub message: String,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct LeaseRequest {
-        pub worker: String,
-        pub protocol: u32,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct LeaseGrant {
-        pub lease_id: u64,
-        pub job_id: u64,
-        pub shard: super::ShardPlan,
-        pub attempt: u32,
-        pub spec_toml: String,
-        pub lease_ms: u64,
-        pub output: Option<String>,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct LeaseReply {
-        pub grant: Option<LeaseGrant>,
-        pub retry_after_ms: u64,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-    pub struct RenewRequest {
-        pub worker: String,
-        pub lease_id: u64,
-        pub job_id: u64,
-        pub shard: u32,
-        pub frames_done: u64,
-        pub rejects: u64,
-        pub frames_total: u64,
-        pub frames_per_s: f64,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct RenewReply {
-        pub valid: bool,
-        pub lease_ms: u64,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct UploadHeader {
-        pub worker: String,
-        pub lease_id: u64,
-        pub job_id: u64,
-        pub shard: u32,
-        pub offset: u64,
-        pub total_bytes: u64,
-        pub chunk_blake3: String,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct UploadReply {
-        pub wanted: bool,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-    pub struct CompleteRequest {
-        pub worker: String,
-        pub lease_id: u64,
-        pub job_id: u64,
-        pub shard: u32,
-        pub digest_hex: String,
-        pub bytes: u64,
-        pub n_frames: u64,
-        pub n_rejects: u64,
-        pub rejects_by_reason: BTreeMap<String, u64>,
-        pub shared_path: Option<String>,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    #[serde(rename_all = "snake_case")]
-    pub enum CompleteOutcome {
-        Accepted,
-        Duplicate { digest_match: bool },
-        Ignored,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct CompleteReply {
-        pub outcome: CompleteOutcome,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct FailRequest {
-        pub worker: String,
-        pub lease_id: u64,
-        pub job_id: u64,
-        pub shard: u32,
-        pub error: String,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Eq)]
-    pub struct FailReply {
-        pub shard_failed: bool,
-    }
-
-    #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-    pub struct ProgressEvent {
-        pub worker: String,
-        pub job_id: u64,
-        pub shard: u32,
-        pub frames_done: u64,
-        pub rejects: u64,
-        pub frames_total: u64,
-        pub frames_per_s: f64,
-    }
-
-    /// `u32 LE header length | header JSON | bytes` (as the coordinator's `encode_frame`).
-    pub fn encode_frame<H: Serialize>(header: &H, bytes: &[u8]) -> Vec<u8> {
-        let h = serde_json::to_vec(header).unwrap_or_default();
-        let mut out = Vec::with_capacity(4 + h.len() + bytes.len());
-        out.extend_from_slice(&(h.len() as u32).to_le_bytes());
-        out.extend_from_slice(&h);
-        out.extend_from_slice(bytes);
-        out
-    }
-}
-
-use wire::*;
+use vega_proto::wire::{self, *};
 
 /// Progress of the shard being computed.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -296,6 +148,7 @@ fn zenoh_config(cfg: &LeaseConfig) -> Result<zenoh::Config, LeaseError> {
     Ok(c)
 }
 
+#[derive(Clone)]
 struct Rpc {
     session: zenoh::Session,
     cluster: String,
@@ -308,7 +161,7 @@ impl Rpc {
         req: &Q,
         timeout: Duration,
     ) -> Result<R, String> {
-        self.raw(wire::rpc(&self.cluster, method), serde_json::to_vec(req).map_err(|e| e.to_string())?, timeout).await
+        self.raw(wire::keys::rpc(&self.cluster, method), serde_json::to_vec(req).map_err(|e| e.to_string())?, timeout).await
     }
 
     async fn raw<R: for<'de> serde::Deserialize<'de>>(&self, key: String, payload: Vec<u8>, timeout: Duration) -> Result<R, String> {
@@ -355,19 +208,20 @@ pub async fn run_lease_loop(
             }
         }
     };
-    let token_key = vega_proto::keys::worker(&cfg.cluster, &cfg.worker_id);
+    let token_key = wire::keys::worker_token(&cfg.cluster, &cfg.worker_id);
     let token = session.liveliness().declare_token(&token_key).await.map_err(|e| LeaseError::Zenoh(format!("{token_key}: {e}")))?;
     let rpc = Rpc { session: session.clone(), cluster: cfg.cluster.clone() };
     let mut stats = LeaseStats::default();
     let mut checked: BTreeMap<u64, Result<(), String>> = BTreeMap::new();
     let mut idle_since = Instant::now();
     let mut backoff = Duration::from_millis(100);
+    let mut delivering: Option<tokio::task::JoinHandle<Outcome>> = None;
     while !*stop.borrow() {
         if cfg.max_shards.is_some_and(|m| stats.leases >= m) {
             break;
         }
         let req = LeaseRequest { worker: cfg.worker_id.clone(), protocol: PROTOCOL_VERSION };
-        let reply: LeaseReply = match rpc.call("lease", &req, Duration::from_secs(3)).await {
+        let reply: LeaseReply = match rpc.call(method::LEASE, &req, Duration::from_secs(3)).await {
             Ok(r) => {
                 backoff = Duration::from_millis(100);
                 r
@@ -395,15 +249,20 @@ pub async fn run_lease_loop(
             continue;
         };
         stats.leases += 1;
-        let outcome = run_one(&cfg, &rpc, &session, runner.clone(), &grant, &mut checked, &mut stop).await;
-        match outcome {
-            Outcome::Completed(CompleteOutcome::Accepted) => stats.accepted += 1,
-            Outcome::Completed(CompleteOutcome::Duplicate { .. }) => stats.duplicates += 1,
-            Outcome::Completed(CompleteOutcome::Ignored) => stats.ignored += 1,
-            Outcome::Failed => stats.failed += 1,
-            Outcome::Abandoned => stats.abandoned += 1,
+        match run_one(&cfg, &rpc, &session, runner.clone(), &grant, &mut checked, &mut stop).await {
+            Step::Done(o) => stats.count(o),
+            // The next shard is computed while this one is handed over; at most one delivery is in
+            // flight (so at most two finished shards wait on disk).
+            Step::Delivering(h) => {
+                if let Some(prev) = delivering.replace(h) {
+                    stats.count(joined_delivery(prev).await);
+                }
+            }
         }
         idle_since = Instant::now();
+    }
+    if let Some(prev) = delivering.take() {
+        stats.count(joined_delivery(prev).await);
     }
     drop(token);
     let _ = session.close().await;
@@ -414,6 +273,29 @@ enum Outcome {
     Completed(CompleteOutcome),
     Failed,
     Abandoned,
+}
+
+/// What [`run_one`] left: a settled shard, or a finished one being handed over in the background.
+enum Step {
+    Done(Outcome),
+    Delivering(tokio::task::JoinHandle<Outcome>),
+}
+
+async fn joined_delivery(h: tokio::task::JoinHandle<Outcome>) -> Outcome {
+    // A delivery task that panicked delivered nothing: the lease expires and the shard is retried.
+    h.await.unwrap_or(Outcome::Abandoned)
+}
+
+impl LeaseStats {
+    fn count(&mut self, o: Outcome) {
+        match o {
+            Outcome::Completed(CompleteOutcome::Accepted) => self.accepted += 1,
+            Outcome::Completed(CompleteOutcome::Duplicate { .. }) => self.duplicates += 1,
+            Outcome::Completed(CompleteOutcome::Ignored) => self.ignored += 1,
+            Outcome::Failed => self.failed += 1,
+            Outcome::Abandoned => self.abandoned += 1,
+        }
+    }
 }
 
 /// Shared between the runner thread, the renew task and the main flow.
@@ -434,11 +316,11 @@ async fn run_one(
     g: &LeaseGrant,
     checked: &mut BTreeMap<u64, Result<(), String>>,
     stop: &mut tokio::sync::watch::Receiver<bool>,
-) -> Outcome {
+) -> Step {
     let timeout = rpc_timeout(g.lease_ms);
     let spec = match JobSpec::from_toml_str(&g.spec_toml) {
         Ok(s) => s,
-        Err(e) => return fail(cfg, rpc, g, format!("job spec: {e}"), timeout).await,
+        Err(e) => return Step::Done(fail(cfg, rpc, g, format!("job spec: {e}"), timeout).await),
     };
     let check = match checked.get(&g.job_id) {
         Some(c) => c.clone(),
@@ -451,10 +333,12 @@ async fn run_one(
         }
     };
     if let Err(e) = check {
-        return fail(cfg, rpc, g, e, timeout).await;
+        return Step::Done(fail(cfg, rpc, g, e, timeout).await);
     }
+    // On a shared `output`, each worker writes in its own hidden folder there and renames the finished
+    // file into place: two workers on the same shard (a lease that expired) never share a temporary file.
     let out_dir = match &g.output {
-        Some(o) => PathBuf::from(o),
+        Some(o) => PathBuf::from(o).join(format!(".vega-tmp-{}", cfg.worker_id)),
         None => cfg.work_dir.join(format!("job-{}", g.job_id)),
     };
     let shared = Arc::new(Shared {
@@ -506,19 +390,46 @@ async fn run_one(
                 fail(cfg, rpc, g, e, timeout).await
             }
         }
-        // Even when stopping: a finished shard is handed over (quick), then the loop leaves.
-        Ok(out) => deliver(cfg, rpc, g, &out, timeout).await,
+        // Even when stopping: a finished shard is handed over, then the loop leaves. The lease keeps
+        // being renewed until the coordinator acknowledged the completion.
+        Ok(out) => {
+            let (cfg, rpc, g) = (cfg.clone(), rpc.clone(), g.clone());
+            return Step::Delivering(tokio::spawn(async move {
+                let outcome = match &g.output {
+                    None => deliver(&cfg, &rpc, &g, &out, timeout).await,
+                    Some(o) => match move_into(out, Path::new(o), &g.shard) {
+                        Ok(out) => deliver(&cfg, &rpc, &g, &out, timeout).await,
+                        Err(e) => fail(&cfg, &rpc, &g, e, timeout).await,
+                    },
+                };
+                let _ = renew_stop_tx.send(true);
+                let _ = renew.await;
+                outcome
+            }));
+        }
     };
     let _ = renew_stop_tx.send(true);
     let _ = renew.await;
-    outcome
+    Step::Done(outcome)
+}
+
+/// Renames a finished shard into the shared output directory (atomic; the directory is fsynced).
+fn move_into(mut out: RunOutput, dir: &Path, shard: &ShardPlan) -> Result<RunOutput, String> {
+    let dest = dir.join(shard.file_name());
+    std::fs::rename(&out.path, &dest).map_err(|e| format!("rename {} to {}: {e}", out.path.display(), dest.display()))?;
+    if let Some(tmp) = out.path.parent() {
+        let _ = std::fs::remove_dir(tmp);
+    }
+    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(|e| format!("fsync {}: {e}", dir.display()))?;
+    out.path = dest;
+    Ok(out)
 }
 
 async fn fail(cfg: &LeaseConfig, rpc: &Rpc, g: &LeaseGrant, error: String, timeout: Duration) -> Outcome {
     eprintln!("vega-worker {}: job {} shard {} failed: {error}", cfg.worker_id, g.job_id, g.shard.index);
     let req = FailRequest { worker: cfg.worker_id.clone(), lease_id: g.lease_id, job_id: g.job_id, shard: g.shard.index, error };
     for _ in 0..3 {
-        if rpc.call::<_, FailReply>("fail", &req, timeout).await.is_ok() {
+        if rpc.call::<_, FailReply>(method::FAIL, &req, timeout).await.is_ok() {
             return Outcome::Failed;
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
@@ -550,7 +461,7 @@ async fn deliver(cfg: &LeaseConfig, rpc: &Rpc, g: &LeaseGrant, out: &RunOutput, 
             if shared_path.is_none() && !upload(cfg, rpc, g, out, timeout).await? {
                 return Ok(CompleteOutcome::Ignored);
             }
-            rpc.call::<_, CompleteReply>("complete", &req, timeout.max(Duration::from_secs(5))).await.map(|r| r.outcome)
+            rpc.call::<_, CompleteReply>(method::COMPLETE, &req, timeout.max(Duration::from_secs(5))).await.map(|r| r.outcome)
         };
         match attempt.await {
             Ok(o) => {
@@ -582,7 +493,7 @@ fn fault_upload_pause_ms() -> Option<u64> {
 async fn upload(cfg: &LeaseConfig, rpc: &Rpc, g: &LeaseGrant, out: &RunOutput, timeout: Duration) -> Result<bool, String> {
     use std::io::Read;
     let mut f = std::fs::File::open(&out.path).map_err(|e| format!("open {}: {e}", out.path.display()))?;
-    let key = wire::upload(&rpc.cluster, g.job_id, g.shard.index);
+    let key = wire::keys::upload(&rpc.cluster, g.job_id, g.shard.index);
     let mut buf = vec![0u8; CHUNK_SIZE];
     let mut offset = 0u64;
     loop {
@@ -620,15 +531,23 @@ async fn upload(cfg: &LeaseConfig, rpc: &Rpc, g: &LeaseGrant, out: &RunOutput, t
     }
 }
 
+/// How often a running shard publishes its progress (informational, for `vega status`): renewals, which
+/// carry the same numbers reliably, are sent only every third of the lease.
+pub const PROGRESS_INTERVAL: Duration = Duration::from_millis(1000);
+
 async fn renew_loop(rpc: Rpc, worker: String, g: LeaseGrant, shared: Arc<Shared>, mut stop: tokio::sync::watch::Receiver<bool>) {
     let t0 = Instant::now();
     let mut lease_ms = g.lease_ms.max(3);
     let mut last_ok = Instant::now();
-    let progress_key = vega_proto::keys::job_progress(&rpc.cluster, &g.job_id.to_string(), g.shard.index);
+    let mut last_renew = Instant::now();
+    let mut last_published = None;
+    let progress_key = wire::keys::progress(&rpc.cluster, g.job_id, g.shard.index);
     let publisher = rpc.session.declare_publisher(progress_key).congestion_control(CongestionControl::Block).await.ok();
     loop {
+        let renew_every = Duration::from_millis(lease_ms / 3);
+        let next_renew = renew_every.saturating_sub(last_renew.elapsed());
         tokio::select! {
-            _ = tokio::time::sleep(Duration::from_millis(lease_ms / 3)) => {}
+            _ = tokio::time::sleep(next_renew.min(PROGRESS_INTERVAL)) => {}
             _ = stop.wait_for(|s| *s) => return,
         }
         let frames_done = shared.frames_done.load(Ordering::Relaxed);
@@ -643,19 +562,19 @@ async fn renew_loop(rpc: Rpc, worker: String, g: LeaseGrant, shared: Arc<Shared>
             frames_total: shared.frames_total.load(Ordering::Relaxed),
             frames_per_s: frames_done as f64 / elapsed,
         };
-        if let Some(p) = &publisher {
-            let ev = ProgressEvent {
-                worker: worker.clone(),
-                job_id: g.job_id,
-                shard: g.shard.index,
-                frames_done,
-                rejects: req.rejects,
-                frames_total: req.frames_total,
-                frames_per_s: req.frames_per_s,
-            };
-            let _ = p.put(serde_json::to_vec(&ev).unwrap_or_default()).await;
+        if let Some(p) = &publisher
+            && last_published != Some(frames_done)
+        {
+            let ev: &ProgressEvent = &req;
+            if p.put(serde_json::to_vec(ev).unwrap_or_default()).await.is_ok() {
+                last_published = Some(frames_done);
+            }
         }
-        match rpc.call::<_, RenewReply>("renew", &req, rpc_timeout(lease_ms)).await {
+        if last_renew.elapsed() < renew_every {
+            continue;
+        }
+        last_renew = Instant::now();
+        match rpc.call::<_, RenewReply>(method::RENEW, &req, rpc_timeout(lease_ms)).await {
             Ok(r) if r.valid => {
                 last_ok = Instant::now();
                 lease_ms = r.lease_ms.max(3);

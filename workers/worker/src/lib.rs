@@ -10,6 +10,7 @@
 pub mod convert;
 pub mod lease;
 pub mod pipeline;
+pub mod split;
 
 /// Errors of the worker crate. Bad *frames* are not errors: they become reject records in the shard.
 #[derive(Debug, thiserror::Error)]

@@ -339,9 +339,25 @@ pub fn run_frame(
     }
 }
 
-/// Opens the job's source (fails with the source's own error message).
+/// Opens the job's source (fails with the source's own error message): `python:MODULE:FUNCTION@SOURCE`
+/// through vega-pyhost (the `python-source` feature), every other kind through vega-perception.
 pub fn open_source(spec: &JobSpec) -> Result<Box<dyn FrameSource>, WorkerError> {
-    vega_perception::open_source(&spec.source).map_err(|e| WorkerError::Source(e.to_string()))
+    let source = spec.source.trim();
+    if source.starts_with("python:") {
+        #[cfg(feature = "python-source")]
+        {
+            return vega_pyhost::PythonSource::open(source)
+                .map(|s| Box::new(s) as Box<dyn FrameSource>)
+                .map_err(|e| WorkerError::Source(e.to_string()));
+        }
+        #[cfg(not(feature = "python-source"))]
+        {
+            return Err(WorkerError::Source(format!(
+                "source `{source}`: this build has no Python support (build vega with its `python-source` feature)"
+            )));
+        }
+    }
+    vega_perception::open_source(source).map_err(|e| WorkerError::Source(e.to_string()))
 }
 
 /// Checks that a job's source opens and its parameters convert (what a worker does before leasing).

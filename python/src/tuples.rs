@@ -1,0 +1,347 @@
+//! The paper's training tuples `(I_t, g_j, m_j, y_j)` of whole frames, built without the GIL: one decoded
+//! (resized, planar) image per frame and every (goal, modality) item of the frame stacked into arrays.
+//! `vega_bench.torch.VegaDataset` indexes these per item (views) or gathers them per batch.
+//!
+//! Frames are read one after the other (the shard reader caches the decompressed chunk a run of frames
+//! shares), then decoded, resized and converted in parallel on scoped threads, one `Resizer` each.
+
+use fast_image_resize as fir;
+use numpy::IntoPyArray;
+use numpy::ndarray::{Array1, Array2, Array3};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+use vega_shard::{Bench, FrameRecord, ModalityRecord, ShardError};
+
+use crate::errors::value_err;
+
+/// Largest image side `image_size` may ask for.
+pub const MAX_IMAGE_SIDE: u32 = 16_384;
+
+/// Checks a requested `(height, width)`.
+pub fn check_image_size(size: Option<(u32, u32)>) -> PyResult<()> {
+    if let Some((h, w)) = size
+        && (h == 0 || w == 0 || h > MAX_IMAGE_SIDE || w > MAX_IMAGE_SIDE)
+    {
+        return Err(value_err(format!("image_size must be (height, width) in 1..={MAX_IMAGE_SIDE}, got ({h}, {w})")));
+    }
+    Ok(())
+}
+
+/// Integer id of a modality: 0 text, 1 box, 2 wp (the paper's order).
+pub fn modality_id(m: ModalityRecord) -> u8 {
+    match m {
+        ModalityRecord::Text => 0,
+        ModalityRecord::Box => 1,
+        ModalityRecord::Waypoint => 2,
+    }
+}
+
+/// Interleaved RGB (H×W×3) → planar (3×H×W).
+pub fn to_planar(px: &[u8], n_pixels: usize) -> Vec<u8> {
+    let mut out = vec![0u8; 3 * n_pixels];
+    let (r, rest) = out.split_at_mut(n_pixels);
+    let (g, b) = rest.split_at_mut(n_pixels);
+    for (((p, r), g), b) in px.chunks_exact(3).zip(r.iter_mut()).zip(g.iter_mut()).zip(b.iter_mut()) {
+        *r = p[0];
+        *g = p[1];
+        *b = p[2];
+    }
+    out
+}
+
+/// Resizes an interleaved RGB image `w`×`h` to `nw`×`nh`: separable bilinear (triangle) convolution whose
+/// support widens with the reduction (antialiased, as Pillow's `BILINEAR` and torch's
+/// `interpolate(mode="bilinear", antialias=True)`), SIMD where the CPU has it.
+pub fn resize_rgb(
+    resizer: &mut fir::Resizer,
+    px: Vec<u8>,
+    (w, h): (u32, u32),
+    (nw, nh): (u32, u32),
+) -> Result<Vec<u8>, String> {
+    if (w, h) == (nw, nh) {
+        return Ok(px);
+    }
+    let src = fir::images::Image::from_vec_u8(w, h, px, fir::PixelType::U8x3).map_err(|e| format!("image buffer: {e}"))?;
+    let mut dst = fir::images::Image::new(nw, nh, fir::PixelType::U8x3);
+    let opts = fir::ResizeOptions::new().resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Bilinear));
+    resizer.resize(&src, &mut dst, &opts).map_err(|e| format!("resize to {nw}x{nh}: {e}"))?;
+    Ok(dst.into_vec())
+}
+
+/// The frame's JPEG decoded to `(pixels H×W×3, height, width)`, resized to `size = (height, width)` when
+/// given.
+pub fn decode_image(
+    resizer: &mut fir::Resizer,
+    record: &FrameRecord,
+    size: Option<(u32, u32)>,
+) -> Result<(Vec<u8>, usize, usize), ShardError> {
+    let px = record.decode_rgb()?;
+    let (w, h) = (record.width, record.height);
+    let (nh, nw) = size.unwrap_or((h, w));
+    let out = resize_rgb(resizer, px, (w, h), (nw, nh))
+        .map_err(|why| ShardError::Image { frame_id: record.frame_id, why })?;
+    Ok((out, nh as usize, nw as usize))
+}
+
+/// What to build for each frame.
+#[derive(Clone, Debug)]
+pub struct TupleSpec {
+    /// Items are made for these modalities only (in the goal's own modality order).
+    pub modalities: Vec<ModalityRecord>,
+    /// `(height, width)` of the image; `None`: the stored size.
+    pub image_size: Option<(u32, u32)>,
+    /// Keep every `traj_stride`-th point of the 100 Hz path (≥ 1).
+    pub traj_stride: usize,
+    /// Decode the image at all.
+    pub image: bool,
+    /// Hand over the ESDF.
+    pub esdf: bool,
+}
+
+/// Every item of one frame, stacked; K items, trajectories padded to the longest with their last point.
+pub struct FrameTuples {
+    pub frame_id: u64,
+    pub width: u32,
+    pub height: u32,
+    /// Planar 3×H×W pixels, H, W.
+    pub image: Option<(Vec<u8>, usize, usize)>,
+    pub goal_index: Vec<i64>,
+    pub modality: Vec<i64>,
+    pub text: Vec<String>,
+    /// K×4 `(x1, y1, x2, y2)` in pixels of the (resized) image, zeros unless a box item.
+    pub boxes: Vec<f32>,
+    /// K×2 goal `(x, y)` for waypoint items, zeros otherwise.
+    pub waypoint: Vec<f32>,
+    /// K×2 goal `(x, y)` whatever the modality.
+    pub goal_position: Vec<f32>,
+    /// K×T×2 subsampled paths.
+    pub trajectory: Vec<f32>,
+    pub trajectory_len: Vec<i64>,
+    pub t_max: usize,
+    /// `(data, nx, ny)`, x-major.
+    pub esdf: Option<(Vec<f32>, usize, usize)>,
+}
+
+/// Builds the tuples of one frame (the image included): the GIL-free work of one frame.
+pub fn frame_tuples(resizer: &mut fir::Resizer, record: FrameRecord, spec: &TupleSpec) -> Result<FrameTuples, ShardError> {
+    let image = if spec.image {
+        let (px, h, w) = decode_image(resizer, &record, spec.image_size)?;
+        Some((to_planar(&px, h * w), h, w))
+    } else {
+        None
+    };
+    let (out_h, out_w) = spec.image_size.unwrap_or((record.height, record.width));
+    // The same arithmetic as scaling in Python: f64 ratio and product, then f32.
+    let sx = out_w as f64 / record.width.max(1) as f64;
+    let sy = out_h as f64 / record.height.max(1) as f64;
+    let stride = spec.traj_stride.max(1);
+
+    let n_items: usize = record
+        .goals
+        .iter()
+        .map(|g| g.modalities().iter().filter(|m| spec.modalities.contains(m)).count())
+        .sum();
+    let mut t = FrameTuples {
+        frame_id: record.frame_id,
+        width: record.width,
+        height: record.height,
+        image,
+        goal_index: Vec::with_capacity(n_items),
+        modality: Vec::with_capacity(n_items),
+        text: Vec::with_capacity(n_items),
+        boxes: Vec::with_capacity(4 * n_items),
+        waypoint: Vec::with_capacity(2 * n_items),
+        goal_position: Vec::with_capacity(2 * n_items),
+        trajectory: Vec::new(),
+        trajectory_len: Vec::with_capacity(n_items),
+        t_max: 0,
+        esdf: None,
+    };
+    let mut paths: Vec<&[[f32; 2]]> = Vec::with_capacity(n_items);
+    for (g, traj) in record.goals.iter().zip(&record.trajectories) {
+        if traj.goal_index != g.index {
+            return Err(ShardError::InvalidRecord {
+                frame_id: Some(record.frame_id),
+                why: format!("trajectory {} stored with goal {}", traj.goal_index, g.index),
+            });
+        }
+        for m in g.modalities() {
+            if !spec.modalities.contains(&m) {
+                continue;
+            }
+            t.goal_index.push(i64::from(g.index));
+            t.modality.push(i64::from(modality_id(m)));
+            t.text.push(match m {
+                ModalityRecord::Text => g.label.clone().unwrap_or_default(),
+                _ => String::new(),
+            });
+            match (m, g.bbox) {
+                (ModalityRecord::Box, Some(b)) => t.boxes.extend([
+                    (b[0] as f64 * sx) as f32,
+                    (b[1] as f64 * sy) as f32,
+                    (b[2] as f64 * sx) as f32,
+                    (b[3] as f64 * sy) as f32,
+                ]),
+                _ => t.boxes.extend([0.0; 4]),
+            }
+            match m {
+                ModalityRecord::Waypoint => t.waypoint.extend(g.waypoint),
+                _ => t.waypoint.extend([0.0; 2]),
+            }
+            t.goal_position.extend(g.waypoint);
+            let n = traj.path_100hz.len().div_ceil(stride);
+            t.trajectory_len.push(n as i64);
+            t.t_max = t.t_max.max(n);
+            paths.push(&traj.path_100hz);
+        }
+    }
+    t.trajectory.reserve_exact(n_items * t.t_max * 2);
+    for path in paths {
+        let kept = path.iter().step_by(stride);
+        let n = kept.len();
+        for p in kept {
+            t.trajectory.extend(p);
+        }
+        // Pad with the last point (zeros for an empty path), as `collate` pads a batch.
+        let last = if n > 0 { path[(n - 1) * stride] } else { [0.0; 2] };
+        for _ in n..t.t_max {
+            t.trajectory.extend(last);
+        }
+    }
+    if spec.esdf {
+        let s = record.esdf.spec;
+        t.esdf = Some((record.esdf.data, s.nx, s.ny));
+    }
+    Ok(t)
+}
+
+/// Reads `frame_ids` (in order) and builds their tuples on up to `threads` threads. `None` for a frame the
+/// bench does not hold; the first error of any frame otherwise.
+pub fn build_many(
+    bench: &Bench,
+    frame_ids: &[u64],
+    spec: &TupleSpec,
+    threads: usize,
+) -> Result<Vec<Option<FrameTuples>>, (u64, ShardError)> {
+    let mut records = Vec::with_capacity(frame_ids.len());
+    for &id in frame_ids {
+        records.push(bench.read_frame(id).map_err(|e| (id, e))?);
+    }
+    let threads = threads.clamp(1, records.len().max(1));
+    let run = |recs: Vec<Option<FrameRecord>>| -> Result<Vec<Option<FrameTuples>>, (u64, ShardError)> {
+        let mut resizer = fir::Resizer::new();
+        recs.into_iter()
+            .map(|r| match r {
+                None => Ok(None),
+                Some(rec) => {
+                    let id = rec.frame_id;
+                    frame_tuples(&mut resizer, rec, spec).map(Some).map_err(|e| (id, e))
+                }
+            })
+            .collect()
+    };
+    if threads == 1 {
+        return run(records);
+    }
+    // Contiguous groups, one per thread, results in input order.
+    let per = records.len().div_ceil(threads);
+    let mut groups: Vec<Vec<Option<FrameRecord>>> = Vec::with_capacity(threads);
+    let mut it = records.into_iter();
+    loop {
+        let g: Vec<_> = it.by_ref().take(per).collect();
+        if g.is_empty() {
+            break;
+        }
+        groups.push(g);
+    }
+    let results: Vec<Result<Vec<Option<FrameTuples>>, (u64, ShardError)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = groups.into_iter().map(|g| s.spawn(move || run(g))).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err((0, ShardError::Image { frame_id: 0, why: "a decoding thread panicked".into() }))
+                })
+            })
+            .collect()
+    });
+    let mut out = Vec::with_capacity(frame_ids.len());
+    for r in results {
+        out.extend(r?);
+    }
+    Ok(out)
+}
+
+/// The tuples of one frame as a dict of NumPy arrays (each takes over its `Vec`).
+pub fn tuples_dict(py: Python<'_>, t: FrameTuples) -> PyResult<Bound<'_, PyDict>> {
+    let k = t.goal_index.len();
+    let d = PyDict::new(py);
+    d.set_item("frame_id", t.frame_id)?;
+    d.set_item("width", t.width)?;
+    d.set_item("height", t.height)?;
+    match t.image {
+        Some((px, h, w)) => {
+            let a = Array3::from_shape_vec((3, h, w), px).map_err(|e| value_err(format!("image shape: {e}")))?;
+            d.set_item("image", a.into_pyarray(py))?;
+        }
+        None => d.set_item("image", py.None())?,
+    }
+    d.set_item("goal_index", Array1::from_vec(t.goal_index).into_pyarray(py))?;
+    d.set_item("modality", Array1::from_vec(t.modality).into_pyarray(py))?;
+    d.set_item("text", PyList::new(py, t.text)?)?;
+    let shape_err = |e: numpy::ndarray::ShapeError| value_err(format!("tuple array shape: {e}"));
+    d.set_item("box", Array2::from_shape_vec((k, 4), t.boxes).map_err(shape_err)?.into_pyarray(py))?;
+    d.set_item("waypoint", Array2::from_shape_vec((k, 2), t.waypoint).map_err(shape_err)?.into_pyarray(py))?;
+    d.set_item("goal_position", Array2::from_shape_vec((k, 2), t.goal_position).map_err(shape_err)?.into_pyarray(py))?;
+    d.set_item(
+        "trajectory",
+        Array3::from_shape_vec((k, t.t_max, 2), t.trajectory).map_err(shape_err)?.into_pyarray(py),
+    )?;
+    d.set_item("trajectory_len", Array1::from_vec(t.trajectory_len).into_pyarray(py))?;
+    match t.esdf {
+        Some((data, nx, ny)) => d.set_item("esdf", Array2::from_shape_vec((nx, ny), data).map_err(shape_err)?.into_pyarray(py))?,
+        None => d.set_item("esdf", py.None())?,
+    }
+    Ok(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planar_layout_puts_each_channel_in_its_own_plane() {
+        // Two pixels: (1, 2, 3) and (4, 5, 6).
+        assert_eq!(to_planar(&[1, 2, 3, 4, 5, 6], 2), vec![1, 4, 2, 5, 3, 6]);
+        assert!(to_planar(&[], 0).is_empty());
+    }
+
+    #[test]
+    fn modality_ids_follow_the_papers_order() {
+        let ids: Vec<u8> = ModalityRecord::ALL.iter().map(|&m| modality_id(m)).collect();
+        assert_eq!(ids, [0, 1, 2]);
+        assert_eq!(ModalityRecord::ALL.map(|m| m.as_str()), ["text", "box", "wp"]);
+    }
+
+    #[test]
+    fn resizing_a_flat_image_keeps_its_colour_and_same_size_is_identity() {
+        let mut r = fir::Resizer::new();
+        let px: Vec<u8> = [10u8, 200, 77].repeat(64 * 48);
+        let out = resize_rgb(&mut r, px.clone(), (64, 48), (16, 12)).unwrap();
+        assert_eq!(out.len(), 16 * 12 * 3);
+        assert!(out.chunks_exact(3).all(|p| p == [10, 200, 77]));
+        assert_eq!(resize_rgb(&mut r, px.clone(), (64, 48), (64, 48)).unwrap(), px);
+        // Upscaling works too; a buffer of the wrong size is an error, not a panic.
+        assert_eq!(resize_rgb(&mut r, px, (64, 48), (100, 90)).unwrap().len(), 100 * 90 * 3);
+        assert!(resize_rgb(&mut r, vec![0u8; 5], (64, 48), (16, 12)).is_err());
+    }
+
+    #[test]
+    fn resize_averages_a_two_by_two_checkerboard_block() {
+        // 2×2 → 1×1 of a black/white pattern gives mid-grey (the filter's support covers all four pixels).
+        let mut r = fir::Resizer::new();
+        let px = vec![0, 0, 0, 255, 255, 255, 255, 255, 255, 0, 0, 0];
+        let out = resize_rgb(&mut r, px, (2, 2), (1, 1)).unwrap();
+        assert!(out.iter().all(|&v| (127..=128).contains(&v)), "{out:?}");
+    }
+}
