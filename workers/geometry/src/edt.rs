@@ -28,12 +28,16 @@ pub struct EdtScratch {
     d_pos: Vec<u32>,
     d_neg: Vec<u32>,
     stack: Envelope,
+    /// Row buffers of the second half when pass 2 of the signed ESDF runs on two threads.
+    d_pos2: Vec<u32>,
+    d_neg2: Vec<u32>,
+    stack2: Envelope,
 }
 
 /// The parabola stack of a lower envelope: apexes `v` and `h = f(v) + v²` (one slot more than the line,
 /// for the evaluation's sentinel).
 #[derive(Debug, Default)]
-struct Envelope {
+pub(crate) struct Envelope {
     v: Vec<i64>,
     h: Vec<i64>,
 }
@@ -287,19 +291,44 @@ pub fn signed_esdf(classes: &ClassGrid, policy: UnknownPolicy) -> Esdf {
     out
 }
 
+/// Grids with at least this many x-rows run pass 2 of the signed ESDF on two threads (`rayon::join` over
+/// the two halves of the rows) when the current rayon pool has more than one thread. Every row is computed
+/// by the same code whichever half it falls in, so the result is bit-identical to the one-thread path.
+pub const PARALLEL_MIN_ROWS: usize = 64;
+
 /// [`signed_esdf`] into caller-owned memory. A class grid whose `data` length differs from its spec gives
 /// an ESDF of all `−diagonal` (nothing is known free), and so does a grid with a side over [`MAX_SIDE`].
+/// Pass 2 runs on two threads for grids of at least [`PARALLEL_MIN_ROWS`] rows (see there).
 pub fn signed_esdf_into(
     classes: &ClassGrid,
     policy: UnknownPolicy,
     scratch: &mut EdtScratch,
     out: &mut Esdf,
 ) {
-    crate::simd::signed_esdf(classes, policy, scratch, out)
+    let spec = classes.spec;
+    if spec.nx < PARALLEL_MIN_ROWS || rayon::current_num_threads() < 2 {
+        return crate::simd::signed_esdf(classes, policy, scratch, out);
+    }
+    if !crate::simd::esdf_prepare(classes, policy, scratch, out) {
+        return;
+    }
+    let (nx, ny) = (spec.nx, spec.ny);
+    let len = nx * ny;
+    let half = (nx / 2) * ny;
+    let (res, diag) = (spec.resolution as f64, diagonal(&spec));
+    let EdtScratch { g, g_neg, d_pos, d_neg, stack, d_pos2, d_neg2, stack2 } = scratch;
+    let (c0, c1) = classes.data[..len].split_at(half);
+    let (p0, p1) = g[..len].split_at(half);
+    let (n0, n1) = g_neg[..len].split_at(half);
+    let (o0, o1) = out.data[..len].split_at_mut(half);
+    rayon::join(
+        || crate::simd::esdf_rows(c0, p0, n0, o0, ny, res, diag, d_pos, d_neg, stack),
+        || crate::simd::esdf_rows(c1, p1, n1, o1, ny, res, diag, d_pos2, d_neg2, stack2),
+    );
 }
 
-/// The body of [`signed_esdf_into`] (dispatched by `simd.rs`: its vector passes, the pass-1 sweeps and
-/// the conversion to metres, run twice as wide with AVX2).
+/// The one-thread body of [`signed_esdf_into`] (dispatched by `simd.rs`: its vector passes, the pass-1
+/// sweeps and the conversion to metres, run twice as wide with AVX2).
 #[inline(always)]
 pub(crate) fn signed_esdf_kernel(
     classes: &ClassGrid,
@@ -307,20 +336,39 @@ pub(crate) fn signed_esdf_kernel(
     scratch: &mut EdtScratch,
     out: &mut Esdf,
 ) {
+    if !signed_esdf_prepare(classes, policy, scratch, out) {
+        return;
+    }
+    let spec = classes.spec;
+    let len = spec.len();
+    let (res, diag) = (spec.resolution as f64, diagonal(&spec));
+    let EdtScratch { g, g_neg, d_pos, d_neg, stack, .. } = scratch;
+    signed_esdf_rows(&classes.data[..len], &g[..len], &g_neg[..len], &mut out.data[..len], spec.ny, res, diag, d_pos, d_neg, stack);
+}
+
+/// Sizes `out` and runs pass 1 of both sides into the scratch; `false` when `out` is already final
+/// (an inconsistent or oversized grid: all `−diagonal`; an empty grid).
+#[inline(always)]
+pub(crate) fn signed_esdf_prepare(
+    classes: &ClassGrid,
+    policy: UnknownPolicy,
+    scratch: &mut EdtScratch,
+    out: &mut Esdf,
+) -> bool {
     let spec = classes.spec;
     out.spec = spec;
     let diag = diagonal(&spec);
     if classes.data.len() != spec.len() || spec.nx > MAX_SIDE || spec.ny > MAX_SIDE {
         out.data.clear();
         out.data.resize(spec.len(), -diag);
-        return;
+        return false;
     }
     let (nx, ny) = (spec.nx, spec.ny);
     let len = nx * ny;
     // every cell is written below: reuse the output's memory as it is when the size matches
     out.data.resize(len, 0.0);
     if len == 0 {
-        return;
+        return false;
     }
     let cls = &classes.data[..len];
     let free = CellClass::Free as u8;
@@ -338,26 +386,46 @@ pub(crate) fn signed_esdf_kernel(
     g_neg.extend(cls.iter().map(|&c| if c == free { 0 } else { FAR }));
     column_pass(nx, ny, g_pos);
     column_pass(nx, ny, g_neg);
+    true
+}
+
+/// Pass 2 and the signed metres of whole rows (`cls`, `gp`, `gn`, `out`: the same rows, `ny` cells each).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn signed_esdf_rows(
+    cls: &[u8],
+    gp_rows: &[u16],
+    gn_rows: &[u16],
+    out: &mut [f32],
+    ny: usize,
+    res: f64,
+    diag: f32,
+    d_pos: &mut Vec<u32>,
+    d_neg: &mut Vec<u32>,
+    stack: &mut Envelope,
+) {
+    if ny == 0 {
+        return;
+    }
+    let free = CellClass::Free as u8;
     // pass 2 row by row into two row buffers, then the signed metres of the row
-    let (d_pos, d_neg) = (&mut scratch.d_pos, &mut scratch.d_neg);
     d_pos.clear();
     d_pos.resize(ny, NO_FEATURE);
     d_neg.clear();
     d_neg.resize(ny, NO_FEATURE);
-    let res = spec.resolution as f64;
     for (((crow, orow), gp), gn) in cls
         .chunks_exact(ny)
-        .zip(out.data.chunks_exact_mut(ny))
-        .zip(g_pos.chunks_exact(ny))
-        .zip(g_neg.chunks_exact(ny))
+        .zip(out.chunks_exact_mut(ny))
+        .zip(gp_rows.chunks_exact(ny))
+        .zip(gn_rows.chunks_exact(ny))
     {
         let n_free = crow.iter().map(|&c| (c == free) as usize).sum::<usize>();
         // a side with no query cell in this row needs no envelope
         if n_free > 0 {
-            lower_envelope(gp, d_pos, &mut scratch.stack);
+            lower_envelope(gp, d_pos, stack);
         }
         if n_free < ny {
-            lower_envelope(gn, d_neg, &mut scratch.stack);
+            lower_envelope(gn, d_neg, stack);
         }
         for ((o, &c), (&dp, &dn)) in orow
             .iter_mut()

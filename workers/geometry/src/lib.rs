@@ -33,7 +33,7 @@ mod types;
 
 pub use bev::{BevOccupancy, Visibility, bev_occupancy, visibility};
 pub use edt::{
-    EdtScratch, MAX_SIDE, NO_FEATURE, edt, edt_squared, edt_squared_1d, signed_esdf,
+    EdtScratch, MAX_SIDE, NO_FEATURE, PARALLEL_MIN_ROWS, edt, edt_squared, edt_squared_1d, signed_esdf,
     signed_esdf_into,
 };
 pub use level::level;

@@ -9,6 +9,7 @@
 #![allow(unsafe_code)]
 
 use crate::bev::{Kernel, PhaseA};
+use crate::edt::Envelope;
 use crate::plane::Moments;
 use crate::{ClassGrid, EdtScratch, Esdf, UnknownPolicy};
 
@@ -70,6 +71,19 @@ dispatched!(
     /// [`crate::bev::phase_a`], dispatched.
     vis_phase_a, phase_a_avx2, crate::bev::phase_a,
     (k: &Kernel, xs: &[f32], ys: &[f32], zs: &[f32], out: &mut PhaseA) -> u32
+);
+
+dispatched!(
+    /// [`crate::edt::signed_esdf_prepare`], dispatched.
+    esdf_prepare, esdf_prepare_avx2, crate::edt::signed_esdf_prepare,
+    (classes: &ClassGrid, policy: UnknownPolicy, scratch: &mut EdtScratch, out: &mut Esdf) -> bool
+);
+
+dispatched!(
+    /// [`crate::edt::signed_esdf_rows`], dispatched.
+    esdf_rows, esdf_rows_avx2, crate::edt::signed_esdf_rows,
+    (cls: &[u8], gp: &[u16], gn: &[u16], out: &mut [f32], ny: usize, res: f64, diag: f32,
+     d_pos: &mut Vec<u32>, d_neg: &mut Vec<u32>, stack: &mut Envelope) -> ()
 );
 
 dispatched!(

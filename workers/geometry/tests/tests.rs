@@ -1083,3 +1083,35 @@ mod pipeline {
         assert!(g.esdf.bilinear(0.0, 0.0).unwrap() > 0.0);
     }
 }
+
+/// Grids of at least `PARALLEL_MIN_ROWS` x-rows run pass 2 of the signed ESDF on two threads: the result
+/// is bit-identical to one thread (and exact against brute force where that is affordable).
+#[test]
+fn two_thread_signed_esdf_equals_one_thread() {
+    let bits = |g: &Esdf| g.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    for (nx, ny, seed) in [(PARALLEL_MIN_ROWS, 37, 1u64), (PARALLEL_MIN_ROWS + 1, 12, 5), (201, 200, 2), (130, 64, 3)] {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let kinds = [CellClass::Free, CellClass::Free, CellClass::Free, CellClass::Occupied, CellClass::Unknown];
+        let data: Vec<u8> = (0..nx * ny)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                kinds[(state % 5) as usize] as u8
+            })
+            .collect();
+        let g = Grid { spec: spec(nx, ny, 0.05), data };
+        for policy in [UnknownPolicy::Paper, UnknownPolicy::UnknownIsObstacle] {
+            let one = pool(1).install(|| signed_esdf(&g, policy));
+            let two = pool(2).install(|| signed_esdf(&g, policy));
+            assert_eq!(bits(&one), bits(&two), "{nx}x{ny} {policy:?}");
+            if nx * ny <= 4096 {
+                let brute = brute_esdf(&g, policy);
+                for (a, b) in two.data.iter().zip(&brute) {
+                    assert!((a - b).abs() <= 1e-5, "{nx}x{ny} {policy:?}: {a} vs brute {b}");
+                }
+            }
+        }
+    }
+}
