@@ -198,6 +198,16 @@ fn roles_one_perception_two_planners_match_generate() {
     assert_eq!(frames.len(), 2, "{}", h.log());
     assert_eq!(frames.iter().sum::<u64>(), FRAMES, "every frame planned exactly once: {frames:?}");
     assert!(frames.iter().all(|&n| n > 0), "both planners got frames: {frames:?}");
+    // Leases in frame order: every shard after the first had its first frames handed to the planners
+    // while the previous shard finished (and was still planned exactly once, above).
+    let log = h.log();
+    let handed: Vec<u64> = log
+        .lines()
+        .filter_map(|l| l.split(" frames from planners (").nth(1)?.split(' ').next()?.parse().ok())
+        .collect();
+    assert_eq!(handed.len() as u64, FRAMES.div_ceil(u64::from(PER_SHARD)), "{log}");
+    assert_eq!(handed[0], 0, "{log}");
+    assert!(handed[1..].iter().all(|&n| n == vega_worker::split::LOOKAHEAD_FRAMES.min(u64::from(PER_SHARD))), "{log}");
 }
 
 #[test]

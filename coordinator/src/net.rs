@@ -56,6 +56,12 @@ pub fn zenoh_config(net: &NetConfig) -> Result<zenoh::Config, CoordinatorError> 
             }
             set(&mut c, "mode", "\"router\"")?;
             set(&mut c, "listen/endpoints", &json_list(listen))?;
+            // A router's `zenoh::open` sleeps `scouting/delay` (500 ms by default) for multicast-scouted
+            // peers; with scouting off that is dead time at every coordinator start. A config file keeps
+            // its own value.
+            if net.config_file.is_none() {
+                set(&mut c, "scouting/delay", "0")?;
+            }
         }
         Mode::Client { connect } => {
             if connect.is_empty() {

@@ -15,7 +15,10 @@ Measured per configuration (medians of `--repeats` passes, each from opening the
   stock items        the baseline generator, item by item
   stock batches      the baseline's items in batches of 32 through `vega_bench.torch.collate`
   ours items         `ds[i]` for every item, in order
-  ours batches       DataLoader(batch_size=32, collate_fn=collate), in-process, in order
+  ours batches       DataLoader(batch_size=32, collate_fn=collate), in-process, in order (each batch's
+                     frames read and decoded together, in parallel on Rust threads)
+  ours batches bg    the same with VegaDataset(background=True): the next frames decoded on background Rust
+                     threads while Python collates the current batch
   ours grouped       DataLoader with FrameGroupedSampler (frames shuffled, each frame's items together)
   ours grouped unique  the same with `collate(unique_images=True)`: each frame's image once per batch
   ours grouped chunks  FrameGroupedSampler(block_frames=ds.frames_per_chunk): runs of frames that share a
@@ -24,7 +27,8 @@ Measured per configuration (medians of `--repeats` passes, each from opening the
   ours N workers     `ours batches` with N DataLoader worker processes (`--workers N`, wall clock only)
 Frames/s and items (tuples)/s are given by wall clock and by process CPU time (all threads of the process).
 On a shared machine the CPU-time numbers are the steadier ones for in-process readers; the wall-clock
-ones are what parallel decoding (Rust threads, workers) improves.
+ones are what parallel decoding (Rust threads, background read-ahead, workers) improves, and what the goal is about
+(frames/s on the machine): the stock reader runs on one core, VegaDataset on all of them.
 
     python python/bench/dataset_throughput.py out/ --repeats 5 --workers 2
 """
@@ -179,13 +183,13 @@ def main() -> None:
     for image_size, stride in [(None, 1), ((240, 320), 5)]:
         print(f"\nimage_size={image_size}, traj_stride={stride}: {check_same_tuples(a.path, image_size, stride)}")
 
-        def ds() -> VegaDataset:
-            return VegaDataset(a.path, image_size=image_size, traj_stride=stride)
+        def ds(**kw: Any) -> VegaDataset:
+            return VegaDataset(a.path, image_size=image_size, traj_stride=stride, **kw)
 
-        def loader_pass(**kw: Any) -> Callable[[], int]:
+        def loader_pass(ds_kw: Optional[Dict[str, Any]] = None, **kw: Any) -> Callable[[], int]:
             def run() -> int:
                 n = 0
-                for b in DataLoader(ds(), batch_size=bs, collate_fn=collate, **kw):
+                for b in DataLoader(ds(**(ds_kw or {})), batch_size=bs, collate_fn=collate, **kw):
                     n += b["modality"].shape[0]
                 return n
             return run
@@ -213,6 +217,7 @@ def main() -> None:
             ("stock batches unique", stock_unique, "stock batches unique", True),
             ("ours items", ours_items, "stock items", True),
             ("ours batches", loader_pass(), "stock batches", True),
+            ("ours batches bg", loader_pass({"background": True}), "stock batches", True),
             ("ours grouped", lambda: _grouped(ds, bs, False), "stock batches", True),
             ("ours grouped unique", lambda: _grouped(ds, bs, True), "stock batches unique", True),
             ("ours grouped chunks", lambda: _grouped(ds, bs, False, chunks=True), "stock batches", True),

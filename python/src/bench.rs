@@ -1,6 +1,7 @@
 //! `_Bench` (one shard or a directory of shards) and evaluation.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray2};
@@ -11,13 +12,70 @@ use vega_shard::{Bench, ModalityRecord, Prediction, StraightParams};
 
 use crate::convert::{DecodedFrame, ImageMode, frame_dict};
 use crate::errors::{shard_err, value_err};
-use crate::tuples::{TupleSpec, build_many, check_image_size, decode_image, modality_id, to_planar, tuples_dict};
+use crate::tuples::{ChunkBudget, FrameTuples, ImageDecoder, TupleSpec, build_many, check_image_size, modality_id, to_planar, tuples_dict};
 
 /// An open VEGA-Bench (the Rust `vega_shard::Bench`): one shard file or every `shard-*.mcap` of a
 /// directory. Thread-safe; not picklable (open one per process).
 #[pyclass(frozen, name = "_Bench", module = "vega_bench._vega_bench")]
 pub struct PyBench {
-    inner: Bench,
+    inner: Arc<Bench>,
+    /// The decompressed-chunk cache of `frame_tuples` across the shards.
+    budget: Arc<ChunkBudget>,
+}
+
+type BuildResult = Result<Vec<Option<FrameTuples>>, (u64, vega_shard::ShardError)>;
+
+/// Tuples being built on a background thread (`_Bench.frame_tuples(..., background=True)`); `wait()`
+/// gives what `frame_tuples` would have. Not picklable.
+#[pyclass(frozen, name = "_PendingTuples", module = "vega_bench._vega_bench")]
+pub struct PyPendingTuples {
+    bench: Arc<Bench>,
+    handle: std::sync::Mutex<Option<std::thread::JoinHandle<BuildResult>>>,
+}
+
+#[pymethods]
+impl PyPendingTuples {
+    /// Waits (without the GIL) for the frames and returns their dicts, as `frame_tuples`; raises the error
+    /// of the first failing frame. A second call raises `RuntimeError`.
+    fn wait<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let handle = self.handle.lock().unwrap_or_else(|p| p.into_inner()).take();
+        let Some(handle) = handle else {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err("these tuples were already collected"));
+        };
+        let built = py.detach(|| {
+            handle.join().unwrap_or_else(|_| {
+                Err((0, vega_shard::ShardError::Image { frame_id: 0, why: "the decoding thread panicked".into() }))
+            })
+        });
+        let ctx = |id: u64| self.bench.shard_of(id).map_or(self.bench.path(), |s| s.path()).to_path_buf();
+        tuples_list(py, built.map_err(|(id, e)| shard_err(py, e, Some(&ctx(id))))?)
+    }
+
+    /// Whether the background build has finished (`wait()` would not block).
+    fn done(&self) -> bool {
+        self.handle.lock().unwrap_or_else(|p| p.into_inner()).as_ref().is_none_or(|h| h.is_finished())
+    }
+}
+
+fn tuples_list(py: Python<'_>, built: Vec<Option<FrameTuples>>) -> PyResult<Bound<'_, PyList>> {
+    let out = PyList::empty(py);
+    for t in built {
+        match t {
+            Some(t) => out.append(tuples_dict(py, t)?)?,
+            None => out.append(py.None())?,
+        }
+    }
+    Ok(out)
+}
+
+/// Checks the arguments of `frame_tuples` and makes its spec.
+fn tuple_spec(modalities: &[String], image_size: Option<(u32, u32)>, traj_stride: usize, esdf: bool, image: bool) -> PyResult<TupleSpec> {
+    check_image_size(image_size)?;
+    if traj_stride == 0 {
+        return Err(value_err("traj_stride must be >= 1, got 0"));
+    }
+    let modalities: Vec<ModalityRecord> = modalities.iter().map(|s| parse_modality(s)).collect::<PyResult<_>>()?;
+    Ok(TupleSpec { modalities, image_size, traj_stride, image, esdf })
 }
 
 fn parse_modality(s: &str) -> PyResult<ModalityRecord> {
@@ -38,7 +96,7 @@ impl PyBench {
     #[new]
     fn new(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
         let inner = py.detach(|| Bench::open(&path)).map_err(|e| shard_err(py, e, Some(&path)))?;
-        Ok(PyBench { inner })
+        Ok(PyBench { inner: Arc::new(inner), budget: Arc::new(ChunkBudget::new(vega_shard::ShardReader::DEFAULT_CHUNK_CACHE_BYTES)) })
     }
 
     /// The path the bench was opened from.
@@ -82,7 +140,7 @@ impl PyBench {
         let decoded = py.detach(|| -> Result<Option<DecodedFrame>, vega_shard::ShardError> {
             let Some(record) = bench.read_frame(frame_id)? else { return Ok(None) };
             let rgb = match mode {
-                ImageMode::Rgb => Some(decode_image(&mut fast_image_resize::Resizer::new(), &record, image_size)?),
+                ImageMode::Rgb => Some(ImageDecoder::default().decode(&record, image_size)?),
                 _ => None,
             };
             let rgb = if chw { rgb.map(|(px, h, w)| (to_planar(&px, h * w), h, w)) } else { rgb };
@@ -133,8 +191,10 @@ impl PyBench {
     /// (zeros unless a wp item), `goal_position` (K, 2), `trajectory` (K, T, 2) float32 (every
     /// `traj_stride`-th path point, padded to the longest with the last point), `trajectory_len` (K,)
     /// int64, `esdf` ((nx, ny) float32 or `None`), and `frame_id`, `width`, `height` (stored size).
-    /// Frames are read in order, then decoded on up to `threads` threads, all without the GIL.
-    #[pyo3(signature = (frame_ids, modalities, image_size = None, traj_stride = 1, esdf = false, threads = 1, image = true))]
+    /// Frames are read and decoded on up to `threads` threads, all without the GIL.
+    /// `background = true` returns at once a `_PendingTuples` whose `wait()` gives the list: the frames
+    /// are read and decoded on a background thread (and its helpers) meanwhile.
+    #[pyo3(signature = (frame_ids, modalities, image_size = None, traj_stride = 1, esdf = false, threads = 1, image = true, background = false))]
     #[allow(clippy::too_many_arguments)]
     fn frame_tuples<'py>(
         &self,
@@ -146,25 +206,57 @@ impl PyBench {
         esdf: bool,
         threads: usize,
         image: bool,
-    ) -> PyResult<Bound<'py, PyList>> {
-        check_image_size(image_size)?;
-        if traj_stride == 0 {
-            return Err(value_err("traj_stride must be >= 1, got 0"));
+        background: bool,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let spec = tuple_spec(&modalities, image_size, traj_stride, esdf, image)?;
+        if background {
+            let (bench, budget) = (self.inner.clone(), self.budget.clone());
+            let handle = std::thread::Builder::new()
+                .name("vega-tuples".into())
+                .spawn(move || build_many(&bench, &budget, &frame_ids, &spec, threads))
+                .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(format!("cannot start a decoding thread: {e}")))?;
+            let pending = PyPendingTuples { bench: self.inner.clone(), handle: std::sync::Mutex::new(Some(handle)) };
+            return Ok(Bound::new(py, pending)?.into_any());
         }
-        let modalities: Vec<ModalityRecord> = modalities.iter().map(|s| parse_modality(s)).collect::<PyResult<_>>()?;
-        let spec = TupleSpec { modalities, image_size, traj_stride, image, esdf };
         let bench = &self.inner;
         let built = py
-            .detach(|| build_many(bench, &frame_ids, &spec, threads))
+            .detach(|| build_many(bench, &self.budget, &frame_ids, &spec, threads))
             .map_err(|(id, e)| shard_err(py, e, Some(self.context(id))))?;
-        let out = PyList::empty(py);
-        for t in built {
-            match t {
-                Some(t) => out.append(tuples_dict(py, t)?)?,
-                None => out.append(py.None())?,
-            }
+        Ok(tuples_list(py, built)?.into_any())
+    }
+
+    /// The byte budget of decompressed chunks `frame_tuples` keeps across the bench's shards (default
+    /// 64 MiB); the least recently read beyond it are dropped.
+    #[getter]
+    fn chunk_cache_bytes(&self) -> usize {
+        self.budget.bytes()
+    }
+
+    #[setter]
+    fn set_chunk_cache_bytes(&self, bytes: usize) {
+        self.budget.set_bytes(bytes);
+        for s in self.inner.shards() {
+            s.set_chunk_cache_bytes(bytes);
         }
-        Ok(out)
+    }
+
+    /// What the shard readers did since the bench was opened, summed over shards: `chunks_decompressed`,
+    /// `chunk_cache_hits`, `bytes_read`, and `cached_bytes` (decompressed chunks held now).
+    fn read_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (mut dec, mut hits, mut read, mut cached) = (0u64, 0u64, 0u64, 0usize);
+        for s in self.inner.shards() {
+            let st = s.stats();
+            dec += st.chunks_decompressed;
+            hits += st.chunk_cache_hits;
+            read += st.bytes_read;
+            cached += s.cached_bytes();
+        }
+        let d = PyDict::new(py);
+        d.set_item("chunks_decompressed", dec)?;
+        d.set_item("chunk_cache_hits", hits)?;
+        d.set_item("bytes_read", read)?;
+        d.set_item("cached_bytes", cached)?;
+        Ok(d)
     }
 
     /// One dict per shard: path, shard_index, frame_start, frame_end (exclusive), n_frames, n_rejects,

@@ -23,7 +23,7 @@ mod bench;
 mod convert;
 mod errors;
 mod kernels;
-mod tuples;
+pub mod tuples;
 
 pub use errors::VegaError;
 
@@ -35,6 +35,7 @@ fn _vega_bench(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("FORMAT_VERSION", vega_shard::FORMAT_VERSION)?;
     m.add_class::<bench::PyBench>()?;
+    m.add_class::<bench::PyPendingTuples>()?;
     m.add_function(wrap_pyfunction!(bench::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(bench::evaluate_jsonl, m)?)?;
     m.add_function(wrap_pyfunction!(bench::read_predictions_jsonl, m)?)?;

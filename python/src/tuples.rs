@@ -2,8 +2,9 @@
 //! (resized, planar) image per frame and every (goal, modality) item of the frame stacked into arrays.
 //! `vega_bench.torch.VegaDataset` indexes these per item (views) or gathers them per batch.
 //!
-//! Frames are read one after the other (the shard reader caches the decompressed chunk a run of frames
-//! shares), then decoded, resized and converted in parallel on scoped threads, one `Resizer` each.
+//! Frames are read, decoded, resized and converted in parallel on scoped threads (one `ImageDecoder`
+//! each), taking frames in input order; the shard readers cache decompressed chunks within a byte budget
+//! ([`ChunkBudget`]) and decompress a chunk once when several threads want it.
 
 use fast_image_resize as fir;
 use numpy::IntoPyArray;
@@ -36,12 +37,26 @@ pub fn modality_id(m: ModalityRecord) -> u8 {
     }
 }
 
-/// Interleaved RGB (H×W×3) → planar (3×H×W).
+/// Interleaved RGB (H×W×3) → planar (3×H×W). Blocks of 32 pixels with fixed bounds, which the compiler
+/// turns into byte shuffles (about 4× fewer instructions than a pixel-by-pixel zip).
 pub fn to_planar(px: &[u8], n_pixels: usize) -> Vec<u8> {
+    const BLOCK: usize = 32;
     let mut out = vec![0u8; 3 * n_pixels];
+    let px = &px[..(3 * n_pixels).min(px.len())];
     let (r, rest) = out.split_at_mut(n_pixels);
     let (g, b) = rest.split_at_mut(n_pixels);
-    for (((p, r), g), b) in px.chunks_exact(3).zip(r.iter_mut()).zip(g.iter_mut()).zip(b.iter_mut()) {
+    let mut src = px.chunks_exact(3 * BLOCK);
+    let (mut rc, mut gc, mut bc) = (r.chunks_exact_mut(BLOCK), g.chunks_exact_mut(BLOCK), b.chunks_exact_mut(BLOCK));
+    for (((p, r), g), b) in src.by_ref().zip(rc.by_ref()).zip(gc.by_ref()).zip(bc.by_ref()) {
+        let p: &[u8; 3 * BLOCK] = p.try_into().unwrap_or(&[0; 3 * BLOCK]);
+        for i in 0..BLOCK {
+            r[i] = p[3 * i];
+            g[i] = p[3 * i + 1];
+            b[i] = p[3 * i + 2];
+        }
+    }
+    let tail = src.remainder().chunks_exact(3);
+    for (((p, r), g), b) in tail.zip(rc.into_remainder()).zip(gc.into_remainder()).zip(bc.into_remainder()) {
         *r = p[0];
         *g = p[1];
         *b = p[2];
@@ -68,19 +83,22 @@ pub fn resize_rgb(
     Ok(dst.into_vec())
 }
 
-/// The frame's JPEG decoded to `(pixels H×W×3, height, width)`, resized to `size = (height, width)` when
-/// given.
-pub fn decode_image(
-    resizer: &mut fir::Resizer,
-    record: &FrameRecord,
-    size: Option<(u32, u32)>,
-) -> Result<(Vec<u8>, usize, usize), ShardError> {
-    let px = record.decode_rgb()?;
-    let (w, h) = (record.width, record.height);
-    let (nh, nw) = size.unwrap_or((h, w));
-    let out = resize_rgb(resizer, px, (w, h), (nw, nh))
-        .map_err(|why| ShardError::Image { frame_id: record.frame_id, why })?;
-    Ok((out, nh as usize, nw as usize))
+/// Per-thread image state: the resizer's scratch.
+#[derive(Default)]
+pub struct ImageDecoder {
+    pub resizer: fir::Resizer,
+}
+
+impl ImageDecoder {
+    /// The frame's JPEG decoded to `(pixels H×W×3, height, width)` at full resolution (zune-jpeg through
+    /// `image`), resized to `size = (height, width)` when given.
+    pub fn decode(&mut self, record: &FrameRecord, size: Option<(u32, u32)>) -> Result<(Vec<u8>, usize, usize), ShardError> {
+        let (w, h) = (record.width, record.height);
+        let (nh, nw) = size.unwrap_or((h, w));
+        let out = resize_rgb(&mut self.resizer, record.decode_rgb()?, (w, h), (nw, nh))
+            .map_err(|why| ShardError::Image { frame_id: record.frame_id, why })?;
+        Ok((out, nh as usize, nw as usize))
+    }
 }
 
 /// What to build for each frame.
@@ -123,9 +141,9 @@ pub struct FrameTuples {
 }
 
 /// Builds the tuples of one frame (the image included): the GIL-free work of one frame.
-pub fn frame_tuples(resizer: &mut fir::Resizer, record: FrameRecord, spec: &TupleSpec) -> Result<FrameTuples, ShardError> {
+pub fn frame_tuples(dec: &mut ImageDecoder, record: FrameRecord, spec: &TupleSpec) -> Result<FrameTuples, ShardError> {
     let image = if spec.image {
-        let (px, h, w) = decode_image(resizer, &record, spec.image_size)?;
+        let (px, h, w) = dec.decode(&record, spec.image_size)?;
         Some((to_planar(&px, h * w), h, w))
     } else {
         None
@@ -215,61 +233,111 @@ pub fn frame_tuples(resizer: &mut fir::Resizer, record: FrameRecord, spec: &Tupl
     Ok(t)
 }
 
-/// Reads `frame_ids` (in order) and builds their tuples on up to `threads` threads. `None` for a frame the
-/// bench does not hold; the first error of any frame otherwise.
+/// Decompressed chunks kept across the shards of a bench, in bytes, for shuffled access: each reader
+/// gets this budget, and when the shards together hold more the least recently read shards drop theirs
+/// (`vega_shard::Bench::read_frame` keeps one shard's chunks only, which thrashes when a shuffled epoch
+/// moves between shards).
+pub struct ChunkBudget {
+    bytes: std::sync::atomic::AtomicUsize,
+    /// Shard positions, most recently read first.
+    recent: std::sync::Mutex<Vec<usize>>,
+}
+
+impl ChunkBudget {
+    pub fn new(bytes: usize) -> ChunkBudget {
+        ChunkBudget { bytes: bytes.into(), recent: std::sync::Mutex::new(Vec::new()) }
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.bytes.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Changes the budget (takes effect at the next read).
+    pub fn set_bytes(&self, bytes: usize) {
+        self.bytes.store(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// The accepted frame `frame_id` of `bench` (`None` when it holds no such frame), within the budget.
+    pub fn read_frame(&self, bench: &Bench, frame_id: u64) -> Result<Option<FrameRecord>, ShardError> {
+        let Some(reader) = bench.shard_of(frame_id) else { return Ok(None) };
+        let budget = self.bytes();
+        if reader.chunk_cache_bytes() != budget {
+            reader.set_chunk_cache_bytes(budget);
+        }
+        let rec = reader.read_frame(frame_id)?;
+        let shards = bench.shards();
+        let Some(k) = shards.iter().position(|s| std::ptr::eq(s, reader)) else { return Ok(rec) };
+        let mut recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
+        if recent.first() != Some(&k) {
+            recent.retain(|&j| j != k);
+            recent.insert(0, k);
+        }
+        let mut total: usize = recent.iter().map(|&j| shards[j].cached_bytes()).sum();
+        while total > budget && recent.len() > 1 {
+            if let Some(j) = recent.pop() {
+                total -= shards[j].cached_bytes().min(total);
+                shards[j].clear_cache();
+            }
+        }
+        Ok(rec)
+    }
+}
+
+/// Reads and builds the tuples of `frame_ids` on up to `threads` threads (each reads a frame, decodes it
+/// and builds its arrays, taking the next frame in input order when done; threads wanting the same
+/// compressed chunk share one decompression). Results in input order; `None` for a frame the bench does
+/// not hold; the error of the first failing frame (in input order) otherwise.
 pub fn build_many(
     bench: &Bench,
+    budget: &ChunkBudget,
     frame_ids: &[u64],
     spec: &TupleSpec,
     threads: usize,
 ) -> Result<Vec<Option<FrameTuples>>, (u64, ShardError)> {
-    let mut records = Vec::with_capacity(frame_ids.len());
-    for &id in frame_ids {
-        records.push(bench.read_frame(id).map_err(|e| (id, e))?);
-    }
-    let threads = threads.clamp(1, records.len().max(1));
-    let run = |recs: Vec<Option<FrameRecord>>| -> Result<Vec<Option<FrameTuples>>, (u64, ShardError)> {
-        let mut resizer = fir::Resizer::new();
-        recs.into_iter()
-            .map(|r| match r {
-                None => Ok(None),
-                Some(rec) => {
-                    let id = rec.frame_id;
-                    frame_tuples(&mut resizer, rec, spec).map(Some).map_err(|e| (id, e))
-                }
-            })
-            .collect()
-    };
-    if threads == 1 {
-        return run(records);
-    }
-    // Contiguous groups, one per thread, results in input order.
-    let per = records.len().div_ceil(threads);
-    let mut groups: Vec<Vec<Option<FrameRecord>>> = Vec::with_capacity(threads);
-    let mut it = records.into_iter();
-    loop {
-        let g: Vec<_> = it.by_ref().take(per).collect();
-        if g.is_empty() {
-            break;
+    type Built = Result<Option<FrameTuples>, ShardError>;
+    let one = |dec: &mut ImageDecoder, id: u64| -> Built {
+        match budget.read_frame(bench, id)? {
+            None => Ok(None),
+            Some(rec) => frame_tuples(dec, rec, spec).map(Some),
         }
-        groups.push(g);
-    }
-    let results: Vec<Result<Vec<Option<FrameTuples>>, (u64, ShardError)>> = std::thread::scope(|s| {
-        let handles: Vec<_> = groups.into_iter().map(|g| s.spawn(move || run(g))).collect();
-        handles
+    };
+    let threads = threads.clamp(1, frame_ids.len().max(1));
+    let results: Vec<Built> = if threads == 1 {
+        let mut dec = ImageDecoder::default();
+        frame_ids.iter().map(|&id| one(&mut dec, id)).collect()
+    } else {
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let work = || {
+            let mut dec = ImageDecoder::default();
+            let mut done = Vec::new();
+            loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(&id) = frame_ids.get(i) else { break };
+                done.push((i, one(&mut dec, id)));
+            }
+            done
+        };
+        // `threads - 1` helpers; the calling thread is the last worker.
+        let parts: Vec<Vec<(usize, Built)>> = std::thread::scope(|s| {
+            let handles: Vec<_> = (1..threads).map(|_| s.spawn(work)).collect();
+            let mine = work();
+            handles.into_iter().map(|h| h.join().unwrap_or_default()).chain([mine]).collect()
+        });
+        let mut slots: Vec<Option<Built>> = (0..frame_ids.len()).map(|_| None).collect();
+        for (i, r) in parts.into_iter().flatten() {
+            slots[i] = Some(r);
+        }
+        slots
             .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err((0, ShardError::Image { frame_id: 0, why: "a decoding thread panicked".into() }))
+            .enumerate()
+            .map(|(i, r)| {
+                r.unwrap_or_else(|| {
+                    Err(ShardError::Image { frame_id: frame_ids[i], why: "a decoding thread panicked".into() })
                 })
             })
             .collect()
-    });
-    let mut out = Vec::with_capacity(frame_ids.len());
-    for r in results {
-        out.extend(r?);
-    }
-    Ok(out)
+    };
+    results.into_iter().zip(frame_ids).map(|(r, &id)| r.map_err(|e| (id, e))).collect()
 }
 
 /// The tuples of one frame as a dict of NumPy arrays (each takes over its `Vec`).
@@ -314,6 +382,16 @@ mod tests {
         // Two pixels: (1, 2, 3) and (4, 5, 6).
         assert_eq!(to_planar(&[1, 2, 3, 4, 5, 6], 2), vec![1, 4, 2, 5, 3, 6]);
         assert!(to_planar(&[], 0).is_empty());
+        // Whole blocks and a tail: every byte lands where the pixel-by-pixel definition puts it.
+        for n in [31, 32, 33, 64, 100, 307] {
+            let px: Vec<u8> = (0..3 * n).map(|i| (i * 7 % 251) as u8).collect();
+            let got = to_planar(&px, n);
+            for i in 0..n {
+                for c in 0..3 {
+                    assert_eq!(got[c * n + i], px[3 * i + c], "n {n} pixel {i} channel {c}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -50,19 +50,31 @@ def run_vega(vega_bin: Path, *args: str) -> str:
     return r.stdout
 
 
+def generated_shards(tmp_path_factory: pytest.TempPathFactory, name: str, frames: int, per_shard: int) -> Path:
+    """`vega generate --source synthetic --frames FRAMES --frames-per-shard PER_SHARD --seed 5` into a
+    fresh directory (skips, or fails in CI, without the CLI)."""
+    p = vega_bin_path()
+    if not (p.is_file() and os.access(p, os.X_OK)):
+        skip_or_fail(f"the vega CLI is not built ({p}); run `cargo build --release` or set VEGA_BIN")
+    out = tmp_path_factory.mktemp(name)
+    run_vega(p, "generate", "--source", "synthetic", "--frames", str(frames), "--frames-per-shard", str(per_shard),
+             "--seed", str(SEED), "--out", str(out), "--quiet")
+    return out
+
+
 @pytest.fixture(scope="session")
 def shard_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A directory of shards: `vega generate --source synthetic --frames 4 --frames-per-shard 2 --seed 5`."""
     ready = os.environ.get("VEGA_TEST_SHARDS")
     if ready:
         return Path(ready)
-    p = vega_bin_path()
-    if not (p.is_file() and os.access(p, os.X_OK)):
-        skip_or_fail(f"the vega CLI is not built ({p}); run `cargo build --release` or set VEGA_BIN")
-    out = tmp_path_factory.mktemp("bench")
-    run_vega(p, "generate", "--source", "synthetic", "--frames", "4", "--frames-per-shard", "2",
-             "--seed", str(SEED), "--out", str(out), "--quiet")
-    return out
+    return generated_shards(tmp_path_factory, "bench", 4, 2)
+
+
+@pytest.fixture(scope="session")
+def chunked_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One shard of 30 frames: several 4 MiB chunks (about 10 frames each)."""
+    return generated_shards(tmp_path_factory, "chunked", 30, 30)
 
 
 @pytest.fixture(scope="session")

@@ -1,10 +1,13 @@
 """`vega_bench.torch.VegaDataset`: one item per (frame, goal, modality), correctly shaped tensors through a
-2-worker DataLoader, no Rust handle pickled."""
+2-worker DataLoader, no Rust handle pickled; how it reads (the byte-budgeted chunk cache, the background
+read-ahead in order and along a `FrameGroupedSampler`, the native async build), every path giving exactly
+the items of the plain synchronous one."""
 
 from __future__ import annotations
 
 import pickle
 from pathlib import Path
+from typing import Any, Dict
 
 import numpy as np
 import pytest
@@ -130,6 +133,15 @@ def test_collate_pads_trajectories_of_different_lengths() -> None:
     assert out["text"] == ["a", "b"] and out["modality"].tolist() == [0, 2]
 
 
+def _assert_batches_equal(a: Dict[str, Any], b: Dict[str, Any]) -> None:
+    assert sorted(a) == sorted(b)
+    for k, v in a.items():
+        if isinstance(v, torch.Tensor):
+            assert v.dtype == b[k].dtype and torch.equal(v, b[k]), k
+        else:
+            assert v == b[k], k
+
+
 def _assert_items_equal(a, b) -> None:
     assert list(a) == list(b)
     for k in a:
@@ -156,13 +168,7 @@ def test_cache_read_ahead_and_batches_agree(shard_dir: Path, opts) -> None:
     assert len(tiny._cache) == 1
     idx = [n - 1, 0, 3, 3, n // 2, 1]
     batched = collate(VegaDataset(shard_dir, **opts).__getitems__(idx))
-    one_by_one = collate([ref[i] for i in idx])
-    assert sorted(batched) == sorted(one_by_one)
-    for k, v in one_by_one.items():
-        if isinstance(v, torch.Tensor):
-            assert v.dtype == batched[k].dtype and torch.equal(v, batched[k]), k
-        else:
-            assert v == batched[k], k
+    _assert_batches_equal(collate([ref[i] for i in idx]), batched)
     # Another collate_fn gets the items themselves.
     lazy = VegaDataset(shard_dir, **opts).__getitems__(idx)
     assert len(lazy) == len(idx)
@@ -302,3 +308,140 @@ def test_unique_images_batches(shard_dir: Path) -> None:
             assert v == from_list[k] == full[k], k
     loader = DataLoader(ds, batch_size=7, collate_fn=functools.partial(collate, unique_images=True), num_workers=0)
     assert sum(b["image_index"].shape[0] for b in loader) == n
+
+
+# -- read paths: chunk cache, read-ahead, async build ------------------------------------------------
+
+class _Counting:
+    """Stands in for a bench's native handle and counts the frames each build path decodes."""
+
+    def __init__(self, native: Any) -> None:
+        self._native = native
+        self.sync_frames = 0
+        self.async_frames = 0
+
+    def frame_tuples(self, ids, *args, **kw):
+        if kw.get("background"):
+            self.async_frames += len(ids)
+        else:
+            self.sync_frames += len(ids)
+        return self._native.frame_tuples(ids, *args, **kw)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._native, name)
+
+
+def _counting(ds: VegaDataset) -> _Counting:
+    bench = ds._open()
+    c = _Counting(bench._native)
+    bench._native = c  # type: ignore[assignment]
+    return c
+
+
+def _first_items(ds: VegaDataset, order) -> list:
+    return [ds.frame_items(ds.frame_ids[p]).start for p in order]
+
+
+def test_shuffled_frames_decompress_each_chunk_once(chunked_dir: Path) -> None:
+    ref = VegaDataset(chunked_dir, read_ahead=0, image_size=(24, 32))
+    n_chunks = sum(s["n_chunks"] for s in ref._open().shards)
+    assert n_chunks >= 3, n_chunks
+    order = np.random.default_rng(0).permutation(ref.n_frames).tolist() * 2
+    ds = VegaDataset(chunked_dir, read_ahead=0, image_size=(24, 32))
+    items = [ds[i] for i in _first_items(ds, order)]
+    st = ds._open()._native.read_stats()
+    # Listing the items and two shuffled passes: every chunk decompressed at most once.
+    assert st["chunks_decompressed"] <= n_chunks, st
+    assert st["cached_bytes"] > 0 and st["chunk_cache_hits"] > 0
+    assert ds._open()._native.chunk_cache_bytes == 64 << 20
+    # The former behaviour (only the two chunks used last): the same order decompresses far more.
+    small = VegaDataset(chunked_dir, read_ahead=0, image_size=(24, 32), chunk_cache_mb=0)
+    small_items = [small[i] for i in _first_items(small, order)]
+    assert small._open()._native.read_stats()["chunks_decompressed"] > 2 * n_chunks
+    for a, b in zip(items, small_items):
+        assert torch.equal(a["image"], b["image"]) and torch.equal(a["trajectory"], b["trajectory"])
+
+
+def test_chunk_cache_survives_moving_between_shards(shard_dir: Path) -> None:
+    """Frames of two shards interleaved: each shard's chunks stay cached (Bench.read_frame alone keeps
+    one shard's chunks)."""
+    ds = VegaDataset(shard_dir, read_ahead=0, image_size=(24, 32))
+    shards = ds._open().shards
+    assert len(shards) >= 2
+    n_chunks = sum(s["n_chunks"] for s in shards)
+    first, last = 0, ds.n_frames - 1
+    for _ in range(3):
+        for p in (first, last):
+            ds._cache.clear()
+            ds[ds.frame_items(ds.frame_ids[p]).start]
+    assert ds._open()._native.read_stats()["chunks_decompressed"] <= n_chunks
+
+
+def test_read_ahead_in_order_decodes_in_the_background(chunked_dir: Path) -> None:
+    ref = VegaDataset(chunked_dir, read_ahead=0, decode_threads=1)
+    ds = VegaDataset(chunked_dir, read_ahead=2, decode_threads=2, background=True)
+    c = _counting(ds)
+    for i in range(len(ds)):
+        _assert_items_equal(ds[i], ref[i])
+    # The first frame is decoded when asked for; the next ones were started in the background.
+    assert c.async_frames >= ds.n_frames - 2 and c.sync_frames < ds.n_frames
+    assert c.sync_frames + c.async_frames <= ds.n_frames + 2
+
+
+def test_read_ahead_follows_the_frame_grouped_sampler(chunked_dir: Path) -> None:
+    opts = dict(image_size=(48, 64), traj_stride=5)
+    ref = VegaDataset(chunked_dir, read_ahead=0, **opts)
+    ds = VegaDataset(chunked_dir, read_ahead=2, background=True, **opts)
+    c = _counting(ds)
+    got = list(DataLoader(ds, batch_size=16, sampler=FrameGroupedSampler(ds, seed=4), collate_fn=collate))
+    want = list(DataLoader(ref, batch_size=16, sampler=FrameGroupedSampler(ref, seed=4), collate_fn=collate))
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        _assert_batches_equal(a, b)
+    # The sampler announced its next frames: the second batch's new frame at least came from the
+    # read-ahead, and no frame was decoded twice on the synchronous path.
+    assert c.async_frames >= 1 and c.sync_frames < ds.n_frames
+
+
+def test_no_background_decoding_by_default_or_inside_workers(chunked_dir: Path) -> None:
+    for kw in ({}, {"background": True, "read_ahead": 0}):
+        ds = VegaDataset(chunked_dir, **kw)
+        c = _counting(ds)
+        for i in range(len(ds)):
+            ds[i]
+        assert c.async_frames == 0 and ds._pending is None, kw
+        assert c.sync_frames == ds.n_frames, kw  # the synchronous read-ahead decodes each frame once
+    loader = DataLoader(VegaDataset(chunked_dir, image_size=(24, 32), background=True), batch_size=32,
+                        num_workers=2, collate_fn=collate)
+    assert sum(b["modality"].shape[0] for b in loader) == len(ds)
+
+
+def test_async_build_matches_the_synchronous_one(shard_dir: Path) -> None:
+    native = vega_bench.open(shard_dir)._native
+    ids = native.frame_ids()[::-1] + [10**9]
+    args = (["text", "wp"], (30, 40), 3, True, 2)
+    pending = native.frame_tuples(ids, *args, background=True)
+    got = pending.wait()
+    assert pending.done()
+    want = native.frame_tuples(ids, *args)
+    assert len(got) == len(want) == len(ids) and got[-1] is None and want[-1] is None
+    for a, b in zip(got[:-1], want[:-1]):
+        assert sorted(a) == sorted(b)
+        for k in a:
+            if isinstance(a[k], np.ndarray):
+                assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+            else:
+                assert a[k] == b[k], k
+    with pytest.raises(RuntimeError, match="already collected"):
+        pending.wait()
+    with pytest.raises(ValueError, match="traj_stride"):
+        native.frame_tuples(ids, ["wp"], None, 0, background=True)
+
+
+def test_chunk_cache_option_is_checked(shard_dir: Path) -> None:
+    with pytest.raises(ValueError, match="chunk_cache_mb"):
+        VegaDataset(shard_dir, chunk_cache_mb=-1)
+    ds = VegaDataset(shard_dir, chunk_cache_mb=8)
+    assert ds._open()._native.chunk_cache_bytes == 8 << 20
+    st = ds._open()._native.read_stats()
+    assert set(st) == {"chunks_decompressed", "chunk_cache_hits", "bytes_read", "cached_bytes"}

@@ -578,6 +578,11 @@ pub fn run_pull(args: PullArgs) -> anyhow::Result<()> {
 /// How `vega up` lays out its worker processes.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum UpRoles {
+    /// `split` when the source runs a model in the worker (`python:...`, where one perception process
+    /// should keep the model loaded and busy), `all` otherwise: for sources that are cheap to read
+    /// (synthetic, RGB-D, precomputed), whole-pipeline workers need no handoff and do not idle at shard
+    /// boundaries while the perception worker leases the next shard.
+    Auto,
     /// N workers that each run the whole pipeline (`vega worker --role all`).
     All,
     /// One `--role perception` worker (it leases the shards) and N `--role planner` workers, meeting on a
@@ -585,13 +590,25 @@ pub enum UpRoles {
     Split,
 }
 
+impl UpRoles {
+    /// `Auto` decided for a job's source spec (`All` or `Split`; the others as they are).
+    pub fn resolve(self, source: &str) -> UpRoles {
+        match self {
+            UpRoles::Auto if source.starts_with("python:") => UpRoles::Split,
+            UpRoles::Auto => UpRoles::All,
+            r => r,
+        }
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct UpArgs {
     /// Worker processes (planners with `--roles split`).
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
-    /// Worker layout: `split` (default) puts the iceoryx2 perception/planner seam into the run.
-    #[arg(long, value_enum, default_value_t = UpRoles::Split)]
+    /// Worker layout: `split` puts the iceoryx2 perception/planner seam into the run; `auto` (default)
+    /// is `split` for `python:` (model) sources and `all` for the others.
+    #[arg(long, value_enum, default_value_t = UpRoles::Auto)]
     pub roles: UpRoles,
     /// Frame source (overrides the config's `source`).
     #[arg(long)]
@@ -689,7 +706,7 @@ fn worker_launches(roles: UpRoles, workers: usize, endpoint: &str, threads_each:
         a
     };
     match roles {
-        UpRoles::All => (0..workers)
+        UpRoles::Auto | UpRoles::All => (0..workers)
             .map(|i| {
                 let name = format!("w{i}");
                 WorkerLaunch { args: connected(&name, None), name }
@@ -840,7 +857,7 @@ pub fn run_up(args: UpArgs) -> anyhow::Result<()> {
             let sub = submit_or_resume(&args, &c, &spec, &out).await?;
             let submitted_s = started.elapsed().as_secs_f64();
             let mut children = Children(Vec::new());
-            for w in worker_launches(args.roles, args.workers, &endpoint, per_worker, &out, std::process::id()) {
+            for w in worker_launches(args.roles.resolve(&spec.source), args.workers, &endpoint, per_worker, &out, std::process::id()) {
                 let log_path = logs.join(format!("{}.log", w.name));
                 let log = std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
                 let child = Command::new(&exe)
@@ -1290,6 +1307,11 @@ mod tests {
             all[1].args,
             ["worker", "--connect", "tcp/127.0.0.1:9", "--cluster", "up", "--threads", "1", "--work-dir", "/o/.vega-work/w1", "--id", "up-w1-42"]
         );
+        assert_eq!(UpRoles::Auto.resolve("synthetic:3"), UpRoles::All);
+        assert_eq!(UpRoles::Auto.resolve("rgbd:m.toml"), UpRoles::All);
+        assert_eq!(UpRoles::Auto.resolve("python:vega_bench.adapters.combined:infer@video:a.mp4"), UpRoles::Split);
+        assert_eq!(UpRoles::Split.resolve("synthetic"), UpRoles::Split);
+        assert_eq!(UpRoles::All.resolve("python:m:f@synthetic"), UpRoles::All);
         let split = worker_launches(UpRoles::Split, 2, "tcp/127.0.0.1:9", 1, out, 42);
         let names: Vec<&str> = split.iter().map(|w| w.name.as_str()).collect();
         assert_eq!(names, ["perception", "planner0", "planner1"]);

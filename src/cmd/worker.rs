@@ -107,8 +107,8 @@ impl ShardRunner for SplitRunner {
         let (out, stats) = self.0.run_shard(spec, shard, out_dir, &p, cancel, &StageClock::default()).map_err(to_run_error)?;
         let ps = self.0.producer_stats().unwrap_or_default();
         eprintln!(
-            "vega perception: shard {} done: {} frames from planners, {} computed here; totals: {} deliveries, {} redelivered, {} dead nodes cleaned",
-            shard.index, stats.from_planners, stats.local, ps.deliveries, ps.redelivered, ps.dead_nodes_cleaned
+            "vega perception: shard {} done: {} frames from planners ({} handed over during the previous shard), {} computed here; totals: {} deliveries, {} redelivered, {} dead nodes cleaned",
+            shard.index, stats.from_planners, stats.from_lookahead, stats.local, ps.deliveries, ps.redelivered, ps.dead_nodes_cleaned
         );
         Ok(to_run_output(out))
     }

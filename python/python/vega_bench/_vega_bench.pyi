@@ -48,17 +48,30 @@ class _Bench:
         esdf: bool = False,
         threads: int = 1,
         image: bool = True,
-    ) -> List[Optional[Dict[str, Any]]]:
+        background: bool = False,
+    ) -> Union[List[Optional[Dict[str, Any]]], _PendingTuples]:
         """The training tuples of whole frames (one dict per id, ``None`` for a frame the bench lacks):
         ``image`` (3, H, W) uint8 and, for the frame's K items, ``goal_index``, ``modality`` (K,) int64,
         ``text`` (K strings), ``box`` (K, 4), ``waypoint``, ``goal_position`` (K, 2) float32,
         ``trajectory`` (K, T, 2) float32 (padded with the last point), ``trajectory_len`` (K,) int64,
-        ``esdf``, ``frame_id``, ``width``, ``height``. Decoded on ``threads`` threads without the GIL."""
+        ``esdf``, ``frame_id``, ``width``, ``height``. Read and decoded on ``threads`` threads without the
+        GIL. ``background=True``: returns a :class:`_PendingTuples` at once (``wait()`` gives the list)."""
+        ...
+    chunk_cache_bytes: int
+    """Byte budget of decompressed MCAP chunks kept across the shards (default 64 MiB)."""
+    def read_stats(self) -> Dict[str, int]:
+        """``chunks_decompressed``, ``chunk_cache_hits``, ``bytes_read``, ``cached_bytes`` (all shards)."""
         ...
     def shards(self) -> List[Dict[str, Any]]: ...
     def rejects(self) -> List[Dict[str, Any]]: ...
     def verify(self) -> None: ...
     def baseline(self, kind: str, speed: float = 1.0, dt: float = 0.01, horizon: float = 5.0) -> List[_Prediction]: ...
+
+class _PendingTuples:
+    def wait(self) -> List[Optional[Dict[str, Any]]]:
+        """Blocks (without the GIL) until built; raises the first failing frame's error. Once only."""
+        ...
+    def done(self) -> bool: ...
 
 def evaluate(
     bench: _Bench,

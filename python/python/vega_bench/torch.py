@@ -14,8 +14,12 @@ works with any number of DataLoader workers and either start method (fork or spa
 Speed: Rust builds the tuples of a whole frame at once, without the GIL — the JPEG decoded once, resized
 (SIMD antialiased bilinear) and made planar, every item's goal and subsampled trajectory stacked into
 arrays — and a small per-process frame cache serves the frame's items as tensor views. A DataLoader
-batch is built in one go (``__getitems__``): its frames are decoded in parallel on Rust threads and the
-batch is gathered from them (``collate`` gathers it without per-item work). Shuffle frames rather than
+batch is built in one go (``__getitems__``): its frames are read and decoded in parallel on Rust threads
+and the batch is gathered from them (``collate`` gathers it without per-item work). Decompressed MCAP
+chunks stay cached within ``chunk_cache_mb`` per process, across shards, so a shuffled epoch does not
+decompress a chunk per frame. ``background=True`` decodes the frames expected next (in order, or the
+next ones of a :class:`FrameGroupedSampler`) on background Rust threads while Python builds the current
+batch; it pays only on idle cores. Shuffle frames rather than
 items with :class:`FrameGroupedSampler` so that each JPEG is decoded once per epoch; with
 ``shuffle=True`` over items every item of a batch comes from another frame and costs a decode (and,
 from a cold compressed chunk, a chunk decompression). ``collate(batch, unique_images=True)`` stores each
@@ -29,6 +33,8 @@ frame's image once per batch (``image`` (U, 3, H, W) plus ``image_index`` (B,)).
 
 from __future__ import annotations
 
+import collections
+import itertools
 import os
 from collections import OrderedDict
 from collections import abc as _abc
@@ -111,10 +117,20 @@ class VegaDataset(torch.utils.data.Dataset):
         transform: A callable applied to each item dict before it is returned.
         cache_frames: How many frames' tuples each process keeps (items of one frame share them; a batch
             keeps all of its frames while it is built).
-        decode_threads: Rust threads that decode the frames of one batch (or of a sequential read-ahead);
+        decode_threads: Rust threads that read and decode the frames of one batch (or of a read-ahead);
             ``None``: 1 inside a DataLoader worker, else up to 4.
         read_ahead: On sequential access (item ``i`` then the items after it), decode this many following
             frames together with the one asked for, on ``decode_threads`` threads (0 disables it).
+        background: Decode ahead on background Rust threads while Python builds the current item or
+            batch (outside DataLoader workers only): ``read_ahead`` frames, at least as many as the last
+            request needed, the next ones in order or the next ones a :class:`FrameGroupedSampler`
+            driving this dataset will yield. It pays only where cores are idle: on the loaded 2-core
+            development machine it cost 10-15 % more CPU and wall time per frame than the default
+            synchronous path, so it is off by default.
+        chunk_cache_mb: Decompressed MCAP chunks (4 MiB each, about 12 frames) each process keeps across
+            the shards, least recently used dropped first. A shuffled epoch whose frames fall in chunks
+            still cached decompresses nothing again; the default, 64 MiB, holds about 200 frames' chunks
+            (a shard of 50 frames takes ~16 MiB). Per DataLoader worker.
 
     Each item is a dict:
         - ``image``: (3, H, W) image tensor (``image_dtype``). The images of one frame's items share
@@ -145,6 +161,8 @@ class VegaDataset(torch.utils.data.Dataset):
         cache_frames: int = 4,
         decode_threads: Optional[int] = None,
         read_ahead: int = 1,
+        chunk_cache_mb: float = 64.0,
+        background: bool = False,
     ) -> None:
         mods = tuple("wp" if m == "waypoint" else m for m in modalities)
         for m in mods:
@@ -164,6 +182,8 @@ class VegaDataset(torch.utils.data.Dataset):
             raise ValueError(f"decode_threads must be >= 1, got {decode_threads}")
         if int(read_ahead) < 0:
             raise ValueError(f"read_ahead must be >= 0, got {read_ahead}")
+        if not float(chunk_cache_mb) >= 0:
+            raise ValueError(f"chunk_cache_mb must be >= 0, got {chunk_cache_mb}")
         self.path = os.fspath(path)
         self.modalities = mods
         self.image_size = image_size
@@ -174,6 +194,8 @@ class VegaDataset(torch.utils.data.Dataset):
         self.cache_frames = max(1, int(cache_frames))
         self.decode_threads = None if decode_threads is None else int(decode_threads)
         self.read_ahead = int(read_ahead)
+        self.chunk_cache_mb = float(chunk_cache_mb)
+        self.background = bool(background)
 
         bench = Bench(self.path)
         fids, gis, mids = bench._native.items(list(mods))
@@ -187,10 +209,24 @@ class VegaDataset(torch.utils.data.Dataset):
         self._frames, self._starts = np.unique(fids, return_index=True)
         self._starts = np.append(self._starts, len(fids)).astype(np.int64)
         self._frame_pos = np.repeat(np.arange(len(self._frames)), np.diff(self._starts))
-        self._bench: Optional[Bench] = bench
+        self._bench: Optional[Bench] = None
         self._pid = os.getpid()
+        self._reset_state()
+        self._bench = self._configure(bench)
+
+    def _reset_state(self) -> None:
+        """Per-process state: the frame cache, the background read-ahead and the access pattern."""
         self._cache: "OrderedDict[int, _FrameTuples]" = OrderedDict()
+        # Frames decoded ahead of use (frame id -> tuples) and the build still running (ids, handle).
+        self._ahead: "OrderedDict[int, _FrameTuples]" = OrderedDict()
+        self._pending: Optional[Tuple[List[int], Any]] = None
+        # Positions a FrameGroupedSampler announced as the next ones it yields.
+        self._upcoming: List[int] = []
         self._last_pos = -1
+
+    def _configure(self, bench: Bench) -> Bench:
+        bench._native.chunk_cache_bytes = int(self.chunk_cache_mb * (1 << 20))
+        return bench
 
     def __len__(self) -> int:
         return int(self._frame_ids.shape[0])
@@ -230,43 +266,72 @@ class VegaDataset(torch.utils.data.Dataset):
     def __getstate__(self) -> Dict[str, Any]:
         state = self.__dict__.copy()
         state["_bench"] = None
-        state["_cache"] = OrderedDict()
-        state["_last_pos"] = -1
+        state.update(_cache=OrderedDict(), _ahead=OrderedDict(), _pending=None, _upcoming=[], _last_pos=-1)
         return state
 
     def __setstate__(self, state: Dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self._reset_state()
 
     def _open(self) -> Bench:
         if self._bench is None or self._pid != os.getpid():
-            self._bench = Bench(self.path)
+            self._bench = self._configure(Bench(self.path))
             self._pid = os.getpid()
-            self._cache = OrderedDict()
-            self._last_pos = -1
+            self._reset_state()
         return self._bench
 
+    def _native_args(self) -> Tuple[Any, ...]:
+        threads = self.decode_threads if self.decode_threads is not None else _default_threads()
+        return (list(self.modalities), self.image_size, self.traj_stride, self.include_esdf, threads)
+
+    def _wrap(self, fid: int, d: Optional[Dict[str, Any]]) -> _FrameTuples:
+        if d is None:
+            raise KeyError(f"{self.path} has no accepted frame {fid}")
+        t = _FrameTuples(d, self.image_dtype)
+        # The item list was made from the same records: a mismatch means the files changed.
+        p = int(np.searchsorted(self._frames, fid))
+        lo, hi = int(self._starts[p]), int(self._starts[p + 1])
+        if not (np.array_equal(t.goal_index.numpy(), self._goal_indices[lo:hi])
+                and np.array_equal(t.modality.numpy(), self._modality_ids[lo:hi])):
+            raise RuntimeError(f"{self.path}: frame {fid} no longer has the goals it had when the "
+                               "dataset was made (were the shards rewritten?)")
+        return t
+
+    def _collect_ahead(self, needed: Sequence[int]) -> None:
+        """Moves the background build's frames into the read-ahead store: waits for it when it holds a
+        frame of ``needed``, else only when it has finished. A failed build is dropped (its frames are
+        then read again when asked for, and raise there)."""
+        if self._pending is None:
+            return
+        ids, handle = self._pending
+        if not (handle.done() or any(f in ids for f in needed)):
+            return
+        self._pending = None
+        try:
+            got = handle.wait()
+        except Exception:  # noqa: BLE001 - re-read (and re-raised) when the frame is asked for
+            return
+        for fid, d in zip(ids, got):
+            if d is not None:
+                self._ahead[fid] = self._wrap(fid, d)
+        while len(self._ahead) > max(4 * self.read_ahead, 64):
+            self._ahead.popitem(last=False)
+
     def _tuples(self, positions: Sequence[int]) -> List[_FrameTuples]:
-        """The tuples of the frames at ``positions`` (indices into :attr:`frame_ids`): cached ones from the
-        cache, the others decoded together in one Rust call on ``decode_threads`` threads."""
+        """The tuples of the frames at ``positions`` (indices into :attr:`frame_ids`): cached or read-ahead
+        ones from memory, the others decoded together in one Rust call on ``decode_threads`` threads;
+        then, with ``background``, the next frames are started in the background."""
         bench = self._open()
         wanted = [int(self._frames[p]) for p in positions]
         missing = [f for f in dict.fromkeys(wanted) if f not in self._cache]
+        self._collect_ahead(missing)
+        for f in [f for f in missing if f in self._ahead]:
+            self._cache[f] = self._ahead.pop(f)
+        missing = [f for f in missing if f not in self._cache]
         if missing:
-            threads = self.decode_threads if self.decode_threads is not None else _default_threads()
-            got = bench._native.frame_tuples(missing, list(self.modalities), self.image_size, self.traj_stride,
-                                             self.include_esdf, threads)
+            got = bench._native.frame_tuples(missing, *self._native_args())
             for fid, d in zip(missing, got):
-                if d is None:
-                    raise KeyError(f"{self.path} has no accepted frame {fid}")
-                t = _FrameTuples(d, self.image_dtype)
-                # The item list was made from the same records: a mismatch means the files changed.
-                p = int(np.searchsorted(self._frames, fid))
-                lo, hi = int(self._starts[p]), int(self._starts[p + 1])
-                if not (np.array_equal(t.goal_index.numpy(), self._goal_indices[lo:hi])
-                        and np.array_equal(t.modality.numpy(), self._modality_ids[lo:hi])):
-                    raise RuntimeError(f"{self.path}: frame {fid} no longer has the goals it had when the "
-                                       "dataset was made (were the shards rewritten?)")
-                self._cache[fid] = t
+                self._cache[fid] = self._wrap(fid, d)
         out = []
         for f in wanted:
             self._cache.move_to_end(f)
@@ -274,7 +339,35 @@ class VegaDataset(torch.utils.data.Dataset):
         keep = max(self.cache_frames, len(set(wanted)))
         while len(self._cache) > keep:
             self._cache.popitem(last=False)
+        self._read_ahead(positions, n_new=len(missing))
         return out
+
+    def _read_ahead(self, positions: Sequence[int], n_new: int) -> None:
+        """Notes the access pattern; with ``background``, starts decoding the frames expected next on a
+        background Rust thread."""
+        lo, hi = min(positions), max(positions)
+        sequential = lo <= self._last_pos + 1 <= hi + 1 and hi >= self._last_pos
+        self._last_pos = max(hi, self._last_pos) if sequential else hi
+        upcoming, self._upcoming = self._upcoming, []
+        if not self.background or self.read_ahead <= 0 or self._pending is not None \
+                or torch.utils.data.get_worker_info() is not None:
+            return
+        n = max(self.read_ahead, n_new)
+        if upcoming:
+            cand: Sequence[int] = upcoming
+        elif sequential:
+            cand = range(self._last_pos + 1, min(self._last_pos + 1 + n, len(self._frames)))
+        else:
+            return
+        ids = [int(self._frames[p]) for p in cand]
+        ids = [f for f in ids if f not in self._cache and f not in self._ahead][:n]
+        if ids:
+            self._pending = (ids, self._open()._native.frame_tuples(ids, *self._native_args(), background=True))
+
+    def _announce(self, upcoming: Sequence[int]) -> None:
+        """Called by :class:`FrameGroupedSampler` (in this process) with the positions of the frames it
+        yields after the current one: the read-ahead decodes those."""
+        self._upcoming = list(upcoming)
 
     def frame_tuples(self, frame_id: int) -> Dict[str, Any]:
         """All items of frame ``frame_id`` at once, batched: ``image`` (3, H, W) once, and for its K items
@@ -343,11 +436,10 @@ class VegaDataset(torch.utils.data.Dataset):
             t = self._cache[fid]
             self._cache.move_to_end(fid)
         else:
-            # Sequential access (this frame follows the last one read): decode the next frames with it.
-            ahead = self.read_ahead if pos == self._last_pos + 1 else 0
-            positions = list(range(pos, min(pos + 1 + ahead, len(self._frames))))
-            t = self._tuples(positions)[0]
-            self._last_pos = positions[-1]
+            # Sequential access (this frame follows the last one read): decode the next frames with it
+            # (unless they are decoded in the background).
+            ahead = self.read_ahead if pos == self._last_pos + 1 and not self.background else 0
+            t = self._tuples(list(range(pos, min(pos + 1 + ahead, len(self._frames)))))[0]
         item = self._item(t, index - int(self._starts[pos]))
         return self.transform(item) if self.transform is not None else item
 
@@ -443,19 +535,23 @@ class FrameGroupedSampler(torch.utils.data.Sampler):  # type: ignore[type-arg]
             reproducible and every epoch differs.
         block_frames: Shuffle runs of this many consecutive frames (the runs in random order, the frames
             of a run in random order) instead of single frames. A shard stores several frames per
-            compressed chunk, and reading a frame from another chunk than the last two decompresses that
-            chunk again; ``block_frames=dataset.frames_per_chunk`` reads each chunk about once per epoch
-            (several times faster from a cold chunk), at the price of frames of a run meeting in
-            neighbouring batches. 1 (the default): every frame on its own.
+            compressed chunk, and reading a frame whose chunk fell out of the dataset's chunk cache
+            (``chunk_cache_mb``) decompresses that chunk again; ``block_frames=dataset.frames_per_chunk``
+            reads each chunk about once per epoch whatever the cache (several times faster from a cold
+            chunk), at the price of frames of a run meeting in neighbouring batches. 1 (the default):
+            every frame on its own.
 
     Batches hold few frames each (the trade-off: items of a batch are correlated through their frame).
-    Works with any number of DataLoader workers (the sampler runs in the main process).
+    Works with any number of DataLoader workers (the sampler runs in the main process). Without workers
+    it tells the dataset which frames come next (drawn :attr:`LOOKAHEAD` frames ahead; the order is the
+    same), which a dataset made with ``background=True`` decodes in the background.
     """
 
     def __init__(self, dataset: VegaDataset, shuffle: bool = True, seed: int = 0, block_frames: int = 1) -> None:
         if int(block_frames) < 1:
             raise ValueError(f"block_frames must be >= 1, got {block_frames}")
         self._starts = dataset._starts
+        self._dataset = dataset
         self.shuffle = bool(shuffle)
         self.seed = int(seed)
         self.block_frames = int(block_frames)
@@ -468,22 +564,39 @@ class FrameGroupedSampler(torch.utils.data.Sampler):  # type: ignore[type-arg]
     def __len__(self) -> int:
         return int(self._starts[-1])
 
-    def __iter__(self) -> Iterator[int]:
+    #: Frames the sampler draws ahead of the one it yields and announces to the dataset (its read-ahead).
+    LOOKAHEAD = 8
+
+    def _frames(self, g: torch.Generator) -> Iterator[Tuple[int, List[int]]]:
+        """(frame position, its items' order) in epoch order, drawing from ``g`` lazily."""
         n_frames = len(self._starts) - 1
-        if not self.shuffle:
-            yield from range(len(self))
-            return
-        g = torch.Generator()
-        g.manual_seed(self.seed + self.epoch)
         k = self.block_frames
         n_blocks = (n_frames + k - 1) // k
         for blk in torch.randperm(n_blocks, generator=g).tolist():
             lo_f = blk * k
             for j in torch.randperm(min(k, n_frames - lo_f), generator=g).tolist():
                 f = lo_f + j
-                lo, hi = int(self._starts[f]), int(self._starts[f + 1])
-                for i in torch.randperm(hi - lo, generator=g).tolist():
-                    yield lo + i
+                yield f, torch.randperm(int(self._starts[f + 1] - self._starts[f]), generator=g).tolist()
+
+    def __iter__(self) -> Iterator[int]:
+        if not self.shuffle:
+            yield from range(len(self))
+            return
+        g = torch.Generator()
+        g.manual_seed(self.seed + self.epoch)
+        # Drawing a few frames ahead changes nothing in the order (the same draws, earlier), and lets the
+        # dataset decode them in the background while the current batch is built.
+        frames = self._frames(g)
+        window = collections.deque(itertools.islice(frames, self.LOOKAHEAD + 1))
+        while window:
+            f, order = window.popleft()
+            nxt = next(frames, None)
+            if nxt is not None:
+                window.append(nxt)
+            self._dataset._announce([w[0] for w in window])
+            lo = int(self._starts[f])
+            for i in order:
+                yield lo + i
 
 
 def collate(batch: Sequence[Dict[str, Any]], unique_images: bool = False) -> Dict[str, Any]:

@@ -28,11 +28,73 @@ fn wall(reps: usize) {
             t[2].push(g.timings.esdf_us as f64 * 1e-3);
         }
     }
+    let mins = t.clone().map(|mut v| {
+        v.sort_by(f64::total_cmp);
+        (v[0], v[v.len() / 10])
+    });
     let [p, b, e] = t.map(median);
     println!(
         "plane {p:.3} ms, level+BEV+vis {b:.3} ms, ESDF {e:.3} ms ({} runs each)",
         5 * reps
     );
+    let [(p0, p1), (b0, b1), (e0, e1)] = mins;
+    println!(
+        "  min / p10: plane {p0:.3} / {p1:.3} ms, level+BEV+vis {b0:.3} / {b1:.3} ms, ESDF {e0:.3} / {e1:.3} ms"
+    );
+}
+
+/// `esdf [REPS]`: per-call wall time of the signed ESDF of the five scenes' class grids on one and two
+/// rayon threads: minimum, 10th percentile and median (the low quantiles stay meaningful on a busy
+/// machine).
+fn esdf(reps: usize) {
+    let params = GeometryParams::default();
+    let mut scratch = GeometryScratch::default();
+    let grids: Vec<_> = (0..5u64)
+        .map(|seed| {
+            let (pts, mask) = synthetic_floor_scene(640, 480, seed);
+            let pm = PointMap::new(640, 480, &pts, Some(&mask)).expect("shape");
+            let plane = fit_ground_plane(&pm, &params.ransac, seed, &mut scratch).expect("plane");
+            let l = level(&plane, &params.level).expect("level");
+            visibility(&pm, &l, &params.bev, &params.visibility, &mut scratch)
+                .expect("vis")
+                .classes
+        })
+        .collect();
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        let mut t = pool.install(|| {
+            let mut es = EdtScratch::default();
+            let mut out = Grid {
+                spec: params.bev.grid,
+                data: Vec::new(),
+            };
+            let mut t = Vec::with_capacity(reps * grids.len());
+            for _ in 0..reps {
+                for g in &grids {
+                    let t0 = std::time::Instant::now();
+                    signed_esdf_into(
+                        std::hint::black_box(g),
+                        params.esdf.unknown_policy,
+                        &mut es,
+                        &mut out,
+                    );
+                    t.push(t0.elapsed().as_secs_f64() * 1e6);
+                }
+            }
+            t
+        });
+        t.sort_by(f64::total_cmp);
+        println!(
+            "ESDF {threads} thread(s): min {:.0} µs, p10 {:.0} µs, median {:.0} µs ({} calls)",
+            t[0],
+            t[t.len() / 10],
+            t[t.len() / 2],
+            t.len()
+        );
+    }
 }
 
 fn main() {
@@ -41,6 +103,7 @@ fn main() {
         Some("wall") => return wall(args.next().and_then(|s| s.parse().ok()).unwrap_or(20)),
         // 2 runs per scene, for `--toggle-collect='vega_geometry::process_frame'`
         Some("frames") => return wall(2),
+        Some("esdf") => return esdf(args.next().and_then(|s| s.parse().ok()).unwrap_or(200)),
         _ => {}
     }
     let params = GeometryParams::default();

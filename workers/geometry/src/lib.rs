@@ -11,13 +11,16 @@
 //!   adds one interval to a difference array on a polar (bearing × range) grid, one prefix sum per bearing
 //!   turns the intervals into coverage, and every Cartesian cell reads its polar bin through a cached
 //!   lookup table. The ESDF is the exact Felzenszwalb–Huttenlocher lower-envelope EDT (two 1-D passes, integer
-//!   arithmetic), run once per side.
+//!   arithmetic), run once per side; on grids of 64 rows or more its four quarters of the rows run under
+//!   `rayon::join` (the crate's only threads), bit-identical to one thread.
 //! - **One gather, vector kernels.** The plane fit compacts the valid points into structure-of-arrays
 //!   scratch once; RANSAC scoring, the least-squares moments and the visibility pass all stream over
 //!   those arrays in branch-free 8-lane loops, dispatched at run time to an AVX2 build where the CPU has
-//!   it (`simd.rs`, the crate's only `unsafe`). The AVX2 build runs the same IEEE operations in the same
-//!   order (no FMA), so results are bit-identical on every x86-64 machine.
-//! - **Pure and deterministic.** No IO, no threads, no global RNG: RANSAC draws from a counter-based
+//!   it (the gather and the ESDF also to AVX-512; `simd.rs`, the crate's only `unsafe`). Every build runs
+//!   the same IEEE operations in the same order (no FMA), so results are bit-identical on every x86-64
+//!   machine.
+//! - **Pure and deterministic.** No IO, no threads of its own (the ESDF's `rayon::join` aside), no global
+//!   RNG: RANSAC draws from a counter-based
 //!   splitmix64 stream keyed by the caller's `seed`; the caller owns a [`GeometryScratch`] so the per-point
 //!   loops never allocate. A degenerate scene is a typed [`GeometryReject`], never a panic.
 
@@ -33,8 +36,8 @@ mod types;
 
 pub use bev::{BevOccupancy, Visibility, bev_occupancy, visibility};
 pub use edt::{
-    EdtScratch, MAX_SIDE, NO_FEATURE, PARALLEL_MIN_ROWS, edt, edt_squared, edt_squared_1d, signed_esdf,
-    signed_esdf_into,
+    EdtScratch, MAX_SIDE, NO_FEATURE, PARALLEL_MIN_ROWS, edt, edt_squared, edt_squared_1d,
+    signed_esdf, signed_esdf_into,
 };
 pub use level::level;
 pub use params::*;

@@ -269,6 +269,11 @@ pub(crate) fn gather_valid(pm: &PointMap, s: &mut PlaneScratch) {
     }
     // slices of exactly n + 1 and a cursor clamped to n: the compiler drops the bounds checks
     let (xs, ys, zs) = (&mut s.xs[..n + 1], &mut s.ys[..n + 1], &mut s.zs[..n + 1]);
+    // sixteen points per step where the CPU has AVX-512 (the same floats in the same order)
+    if let Some(k) = crate::simd::gather_avx512(pts, pm.mask(), xs, ys, zs, 0) {
+        s.n_valid = k;
+        return;
+    }
     let mut k = 0usize;
     let mut ok = [0u8; GATHER_CHUNK];
     for (c, chunk) in pts.chunks(GATHER_CHUNK).enumerate() {

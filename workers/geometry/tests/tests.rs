@@ -116,12 +116,7 @@ mod esdf {
         fn edt_1d_equals_brute_force(f in proptest::collection::vec(prop_oneof![Just(u32::MAX), 0u32..400], 0..40)) {
             let mut out = vec![0u32; f.len()];
             edt_squared_1d(&f, &mut out, &mut EdtScratch::default());
-            #[allow(clippy::needless_range_loop)]
-            for q in 0..f.len() {
-                let b = f.iter().enumerate().filter(|(_, v)| **v != u32::MAX)
-                    .map(|(p, &v)| (q as i64 - p as i64).pow(2) as u64 + v as u64).min();
-                prop_assert_eq!(b.map_or(u32::MAX, |b| b as u32), out[q]);
-            }
+            prop_assert_eq!(brute_1d(&f), out);
         }
 
         /// Plateaus and repeated values (what pass 1 of a binary image produces) exercise the pruning
@@ -133,11 +128,29 @@ mod esdf {
             // twice with one scratch: reuse must not leak state between rows
             for _ in 0..2 {
                 edt_squared_1d(&f, &mut out, &mut scratch);
-                #[allow(clippy::needless_range_loop)]
-                for q in 0..f.len() {
-                    let b = f.iter().enumerate().filter(|(_, v)| **v != u32::MAX)
-                        .map(|(p, &v)| (q as i64 - p as i64).pow(2) as u64 + v as u64).min();
-                    prop_assert_eq!(b.map_or(u32::MAX, |b| b as u32), out[q]);
+                prop_assert_eq!(&brute_1d(&f), &out);
+            }
+        }
+
+        /// Rows of at least 66 cells take the vectorised 64-cell site masks (and the overlapping last
+        /// window), shorter rows the cell-by-cell path.
+        #[test]
+        fn edt_1d_long_rows_equal_brute_force(f in proptest::collection::vec(prop_oneof![Just(u32::MAX), Just(0u32), Just(1), Just(4), 0u32..3000], 60..300)) {
+            let mut out = vec![0u32; f.len()];
+            edt_squared_1d(&f, &mut out, &mut EdtScratch::default());
+            prop_assert_eq!(brute_1d(&f), out);
+        }
+
+        /// The signed ESDF of grids with long rows (the vectorised site masks of pass 2) against brute
+        /// force, both policies.
+        #[test]
+        fn wide_grids_equal_brute_force(nx in 1usize..7, ny in 60usize..200, mode in 0u8..3, seed in any::<u64>()) {
+            let g = random_classes(nx, ny, mode, seed);
+            for policy in [UnknownPolicy::Paper, UnknownPolicy::UnknownIsObstacle] {
+                let e = signed_esdf(&g, policy);
+                let b = brute_esdf(&g, policy);
+                for (i, (x, y)) in e.data.iter().zip(&b).enumerate() {
+                    prop_assert!((x - y).abs() <= 1e-5, "cell {} esdf {} brute {} ({:?})", i, x, y, policy);
                 }
             }
         }
@@ -1084,15 +1097,24 @@ mod pipeline {
     }
 }
 
-/// Grids of at least `PARALLEL_MIN_ROWS` x-rows run pass 2 of the signed ESDF on two threads: the result
-/// is bit-identical to one thread (and exact against brute force where that is affordable).
+/// Grids of at least `PARALLEL_MIN_ROWS` x-rows run the signed ESDF in parallel: the result is
+/// bit-identical to one thread (and exact against brute force where that is affordable).
 #[test]
 fn two_thread_signed_esdf_equals_one_thread() {
-    let bits = |g: &Esdf| g.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
-    for (nx, ny, seed) in [(PARALLEL_MIN_ROWS, 37, 1u64), (PARALLEL_MIN_ROWS + 1, 12, 5), (201, 200, 2), (130, 64, 3)] {
+    for (nx, ny, seed) in [
+        (PARALLEL_MIN_ROWS, 37, 1u64),
+        (PARALLEL_MIN_ROWS + 1, 12, 5),
+        (201, 200, 2),
+        (130, 64, 3),
+    ] {
         let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        let kinds = [CellClass::Free, CellClass::Free, CellClass::Free, CellClass::Occupied, CellClass::Unknown];
+        let kinds = [
+            CellClass::Free,
+            CellClass::Free,
+            CellClass::Free,
+            CellClass::Occupied,
+            CellClass::Unknown,
+        ];
         let data: Vec<u8> = (0..nx * ny)
             .map(|_| {
                 state ^= state << 13;
@@ -1101,17 +1123,117 @@ fn two_thread_signed_esdf_equals_one_thread() {
                 kinds[(state % 5) as usize] as u8
             })
             .collect();
-        let g = Grid { spec: spec(nx, ny, 0.05), data };
+        let g = Grid {
+            spec: spec(nx, ny, 0.05),
+            data,
+        };
         for policy in [UnknownPolicy::Paper, UnknownPolicy::UnknownIsObstacle] {
             let one = pool(1).install(|| signed_esdf(&g, policy));
             let two = pool(2).install(|| signed_esdf(&g, policy));
-            assert_eq!(bits(&one), bits(&two), "{nx}x{ny} {policy:?}");
+            assert_eq!(esdf_bits(&one), esdf_bits(&two), "{nx}x{ny} {policy:?}");
             if nx * ny <= 4096 {
                 let brute = brute_esdf(&g, policy);
                 for (a, b) in two.data.iter().zip(&brute) {
-                    assert!((a - b).abs() <= 1e-5, "{nx}x{ny} {policy:?}: {a} vs brute {b}");
+                    assert!(
+                        (a - b).abs() <= 1e-5,
+                        "{nx}x{ny} {policy:?}: {a} vs brute {b}"
+                    );
                 }
             }
         }
     }
+}
+
+/// A random class grid: `mode` 0 uniform over the three classes, 1 mostly free with sparse obstacles
+/// and unknowns, 2 mostly unknown with a few free and occupied cells.
+fn random_classes(nx: usize, ny: usize, mode: u8, seed: u64) -> ClassGrid {
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let table: [u8; 8] = match mode {
+        0 => [0, 1, 2, 0, 1, 2, 0, 1],
+        1 => [0, 0, 0, 0, 0, 0, 1, 2],
+        _ => [2, 2, 2, 2, 2, 2, 0, 1],
+    };
+    let data = (0..nx * ny)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            table[(state % 8) as usize]
+        })
+        .collect();
+    Grid {
+        spec: spec(nx, ny, 0.05),
+        data,
+    }
+}
+
+/// In parallel each quarter of the rows starts pass 1 from carry rows swept over the other rows: grids
+/// whose features of one side lie only in one half (or only far away in the other) are exact and
+/// bit-identical to one thread.
+#[test]
+fn two_thread_signed_esdf_with_one_sided_halves() {
+    let (nx, ny) = (PARALLEL_MIN_ROWS + 6, 70);
+    let mut grids = Vec::new();
+    for (k, (a, b)) in [(0u8, 2u8), (2, 0), (1, 2), (2, 1), (0, 1)]
+        .into_iter()
+        .enumerate()
+    {
+        // rows before the middle drawn from `a` (a class, or random), the others from `b`
+        let mut g = random_classes(nx, ny, 1, k as u64 + 11);
+        for ix in 0..nx {
+            let fill = if ix < nx / 2 { a } else { b };
+            for iy in 0..ny {
+                if (ix * 7 + iy * 3 + k) % 11 != 0 {
+                    g.data[ix * ny + iy] = fill;
+                }
+            }
+        }
+        grids.push(g);
+    }
+    // one obstacle in the last row only, one free cell in the first row only
+    let mut g = Grid::filled(spec(nx, ny, 0.05), CellClass::Unknown as u8);
+    g.data[(nx - 1) * ny + 5] = CellClass::Occupied as u8;
+    g.data[3] = CellClass::Free as u8;
+    grids.push(g);
+    for g in &grids {
+        for policy in [UnknownPolicy::Paper, UnknownPolicy::UnknownIsObstacle] {
+            let one = pool(1).install(|| signed_esdf(g, policy));
+            let two = pool(2).install(|| signed_esdf(g, policy));
+            assert_eq!(esdf_bits(&one), esdf_bits(&two), "{policy:?}");
+            let brute = brute_esdf(g, policy);
+            for (i, (a, b)) in two.data.iter().zip(&brute).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-5,
+                    "cell {i} {policy:?}: {a} vs brute {b}"
+                );
+            }
+        }
+    }
+}
+
+/// The bits of an ESDF, for exact comparisons.
+fn esdf_bits(g: &Esdf) -> Vec<u32> {
+    g.data.iter().map(|v| v.to_bits()).collect()
+}
+
+/// A rayon pool of `n` threads.
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+}
+
+/// Brute-force 1-D squared distance transform (`u32::MAX` = +∞), saturating as `edt_squared_1d`.
+fn brute_1d(f: &[u32]) -> Vec<u32> {
+    (0..f.len())
+        .map(|q| {
+            f.iter()
+                .enumerate()
+                .filter(|(_, v)| **v != u32::MAX)
+                .map(|(p, &v)| (q as i64 - p as i64).pow(2) as u64 + v as u64)
+                .min()
+                .map_or(u32::MAX, |b| b.min(u32::MAX as u64 - 1) as u32)
+        })
+        .collect()
 }

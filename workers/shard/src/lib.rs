@@ -14,7 +14,7 @@
 //! - **Visible only when complete.** The writer writes `.shard-NNNNN.mcap.tmp`, fsyncs it, renames it to
 //!   `shard-NNNNN.mcap` and fsyncs the directory; a reader never sees a partial shard under the final name.
 //! - **Seek, don't scan.** The reader reads the footer, the summary (CRC-checked) and the per-chunk message
-//!   indexes, then reads and decompresses only the chunk(s) holding the frame asked for (one cached).
+//!   indexes, then reads and decompresses only the chunk(s) holding the frame asked for (decompressed chunks cached within a byte budget, 64 MiB by default).
 //!
 //! Channels (all `protobuf`, registered in this order; see [`CHANNELS`]): `/camera/image`
 //! (`foxglove.CompressedImage`, JPEG, frame `camera`), `/camera/goals` (`foxglove.ImageAnnotations`: goal

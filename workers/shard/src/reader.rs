@@ -24,8 +24,77 @@ const FOOTER_RECORD_LEN: u64 = 1 + 8 + 20;
 const DATA_END_RECORD_LEN: u64 = 1 + 8 + 4;
 /// Refuse chunks that claim to decompress to more than this (a corrupt size must not allocate gigabytes).
 const MAX_CHUNK_UNCOMPRESSED: u64 = 1 << 30;
-/// Decompressed chunks kept (a frame's messages can straddle two chunks).
-const CHUNK_CACHE: usize = 2;
+/// Chunks kept whatever the byte budget: the two used last (a frame's messages can straddle two chunks).
+const MIN_CACHED_CHUNKS: usize = 2;
+
+/// One cached chunk. `data` is filled by the thread that decompresses it; threads asking for the same
+/// chunk meanwhile wait on its lock instead of decompressing it a second time.
+struct CacheSlot {
+    chunk: usize,
+    last_use: u64,
+    /// Decompressed size once loaded (0 while loading).
+    size: usize,
+    data: Arc<Mutex<Option<Arc<Vec<u8>>>>>,
+}
+
+/// The decompressed chunks of a reader, least recently used evicted first beyond `limit` bytes.
+struct ChunkCache {
+    limit: usize,
+    bytes: usize,
+    clock: u64,
+    slots: Vec<CacheSlot>,
+}
+
+impl ChunkCache {
+    fn new(limit: usize) -> ChunkCache {
+        ChunkCache { limit, bytes: 0, clock: 0, slots: Vec::new() }
+    }
+
+    /// The slot of chunk `n` (made empty when absent), marked as used now.
+    fn slot(&mut self, n: usize) -> Arc<Mutex<Option<Arc<Vec<u8>>>>> {
+        self.clock += 1;
+        let now = self.clock;
+        if let Some(s) = self.slots.iter_mut().find(|s| s.chunk == n) {
+            s.last_use = now;
+            return s.data.clone();
+        }
+        let data = Arc::new(Mutex::new(None));
+        self.slots.push(CacheSlot { chunk: n, last_use: now, size: 0, data: data.clone() });
+        data
+    }
+
+    /// Records that chunk `n` holds `size` bytes now, then evicts beyond the budget.
+    fn loaded(&mut self, n: usize, size: usize) {
+        if let Some(s) = self.slots.iter_mut().find(|s| s.chunk == n && s.size == 0) {
+            s.size = size;
+            self.bytes += size;
+        }
+        self.evict();
+    }
+
+    fn forget(&mut self, n: usize) {
+        if let Some(i) = self.slots.iter().position(|s| s.chunk == n) {
+            self.bytes -= self.slots[i].size;
+            self.slots.remove(i);
+        }
+    }
+
+    fn evict(&mut self) {
+        while self.bytes > self.limit && self.slots.len() > MIN_CACHED_CHUNKS {
+            let Some(i) = self.slots.iter().enumerate().filter(|(_, s)| s.size > 0).min_by_key(|(_, s)| s.last_use).map(|(i, _)| i)
+            else {
+                break;
+            };
+            self.bytes -= self.slots[i].size;
+            self.slots.remove(i);
+        }
+    }
+
+    fn clear(&mut self) {
+        self.slots.clear();
+        self.bytes = 0;
+    }
+}
 
 mod op {
     pub const HEADER: u8 = 0x01;
@@ -88,7 +157,7 @@ pub struct ShardReader {
     channel_ids: [u16; CHANNELS.len()],
     frames: BTreeMap<u64, FrameLoc>,
     rejects: BTreeMap<u64, MsgLoc>,
-    cache: Mutex<Vec<(usize, Arc<Vec<u8>>)>>,
+    cache: Mutex<ChunkCache>,
     stats: Mutex<ReadStats>,
 }
 
@@ -139,6 +208,13 @@ fn records(buf: &[u8]) -> impl Iterator<Item = std::result::Result<(u8, &[u8]), 
 }
 
 impl ShardReader {
+    /// Default budget of the decompressed-chunk cache of one reader: 64 MiB, 16 of the writer's 4 MiB
+    /// chunks (about 200 frames of the paper's tuples). Shuffled access within that many frames
+    /// decompresses each chunk about once; with the former fixed two-chunk cache a shuffled epoch
+    /// decompressed a chunk for nearly every frame (about 5× the in-order time per frame). Change it with
+    /// [`ShardReader::set_chunk_cache_bytes`].
+    pub const DEFAULT_CHUNK_CACHE_BYTES: usize = 64 << 20;
+
     /// Opens a shard: checks the magic at both ends, the footer, the summary CRC, the channels and schemas,
     /// the `vega.job` metadata, and reads every chunk's message index (not the chunks).
     pub fn open(path: impl AsRef<Path>) -> Result<ShardReader> {
@@ -349,7 +425,7 @@ impl ShardReader {
             channel_ids,
             frames,
             rejects,
-            cache: Mutex::new(Vec::with_capacity(CHUNK_CACHE)),
+            cache: Mutex::new(ChunkCache::new(Self::DEFAULT_CHUNK_CACHE_BYTES)),
             stats: Mutex::new(stats),
         })
     }
@@ -504,20 +580,60 @@ impl ShardReader {
         out
     }
 
-    /// Drops the cached decompressed chunks (up to two, 4 MiB each).
+    /// Drops the cached decompressed chunks.
     pub fn clear_cache(&self) {
-        self.cache.lock().unwrap_or_else(|p| p.into_inner()).clear();
+        self.lock_cache().clear();
     }
 
-    /// The decompressed, CRC-checked content of chunk `n` (cached).
+    /// Sets the budget of the decompressed-chunk cache in bytes (default [`Self::DEFAULT_CHUNK_CACHE_BYTES`]);
+    /// the least recently used chunks beyond it are dropped, but the two used last are always kept (0:
+    /// just those two). Safe to call at any time, from any thread.
+    pub fn set_chunk_cache_bytes(&self, bytes: usize) {
+        let mut c = self.lock_cache();
+        c.limit = bytes;
+        c.evict();
+    }
+
+    /// The budget of the decompressed-chunk cache in bytes.
+    pub fn chunk_cache_bytes(&self) -> usize {
+        self.lock_cache().limit
+    }
+
+    /// Bytes of decompressed chunks cached now.
+    pub fn cached_bytes(&self) -> usize {
+        self.lock_cache().bytes
+    }
+
+    fn lock_cache(&self) -> std::sync::MutexGuard<'_, ChunkCache> {
+        self.cache.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The decompressed, CRC-checked content of chunk `n` (cached; decompressed once when several threads
+    /// ask for it at the same time).
     fn chunk(&self, n: usize) -> Result<Arc<Vec<u8>>> {
-        {
-            let cache = self.cache.lock().unwrap_or_else(|p| p.into_inner());
-            if let Some((_, c)) = cache.iter().find(|(k, _)| *k == n) {
-                self.stats.lock().unwrap_or_else(|p| p.into_inner()).chunk_cache_hits += 1;
-                return Ok(c.clone());
+        let cell = self.lock_cache().slot(n);
+        let mut slot = cell.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(c) = slot.as_ref() {
+            self.stats.lock().unwrap_or_else(|p| p.into_inner()).chunk_cache_hits += 1;
+            return Ok(c.clone());
+        }
+        match self.load_chunk(n) {
+            Ok(out) => {
+                *slot = Some(out.clone());
+                drop(slot);
+                self.lock_cache().loaded(n, out.len());
+                Ok(out)
+            }
+            Err(e) => {
+                drop(slot);
+                self.lock_cache().forget(n);
+                Err(e)
             }
         }
+    }
+
+    /// Reads, decompresses and CRC-checks chunk `n` (no cache).
+    fn load_chunk(&self, n: usize) -> Result<Arc<Vec<u8>>> {
         let ci = &self.chunks[n];
         let rec = self.read_at(ci.chunk_start_offset, ci.chunk_length)?;
         let bad = |why: String| self.corrupt(format!("chunk {n} at byte {}: {why}", ci.chunk_start_offset));
@@ -547,14 +663,8 @@ impl ShardReader {
         if crc != header.uncompressed_crc {
             return Err(bad(format!("CRC mismatch (stored {:#010x}, computed {crc:#010x})", header.uncompressed_crc)));
         }
-        let out = Arc::new(out);
         self.stats.lock().unwrap_or_else(|p| p.into_inner()).chunks_decompressed += 1;
-        let mut cache = self.cache.lock().unwrap_or_else(|p| p.into_inner());
-        if cache.len() >= CHUNK_CACHE {
-            cache.remove(0);
-        }
-        cache.push((n, out.clone()));
-        Ok(out)
+        Ok(Arc::new(out))
     }
 
     /// Decodes the message at `loc`, checking it is on channel `k` at frame `frame_id`'s time.
@@ -682,4 +792,58 @@ fn parse_meta(m: &BTreeMap<String, String>) -> std::result::Result<ShardMeta, St
         software_version: get("software_version")?.clone(),
         models,
     })
+}
+
+#[cfg(test)]
+mod cache_tests {
+    use super::*;
+
+    /// Loads chunk `n` of `size` bytes into `c` as `ShardReader::chunk` does.
+    fn load(c: &mut ChunkCache, n: usize, size: usize) {
+        let cell = c.slot(n);
+        *cell.lock().unwrap() = Some(Arc::new(vec![0u8; size]));
+        c.loaded(n, size);
+    }
+
+    fn held(c: &ChunkCache) -> Vec<usize> {
+        let mut v: Vec<usize> = c.slots.iter().map(|s| s.chunk).collect();
+        v.sort_unstable();
+        v
+    }
+
+    #[test]
+    fn the_least_recently_used_chunks_go_beyond_the_byte_budget() {
+        let mut c = ChunkCache::new(30);
+        for n in 0..3 {
+            load(&mut c, n, 10);
+        }
+        assert_eq!((held(&c), c.bytes), (vec![0, 1, 2], 30));
+        // Using chunk 0 again makes chunk 1 the oldest: loading chunk 3 evicts it.
+        assert!(c.slot(0).lock().unwrap().is_some());
+        load(&mut c, 3, 10);
+        assert_eq!((held(&c), c.bytes), (vec![0, 2, 3], 30));
+        // A smaller budget evicts down to it, but never below the two chunks used last.
+        c.limit = 0;
+        c.evict();
+        assert_eq!((held(&c), c.bytes), (vec![0, 3], 20));
+        c.forget(3);
+        assert_eq!((held(&c), c.bytes), (vec![0], 10));
+        c.clear();
+        assert_eq!((held(&c), c.bytes), (vec![], 0));
+    }
+
+    #[test]
+    fn a_chunk_being_loaded_is_never_evicted_and_counts_once() {
+        let mut c = ChunkCache::new(10);
+        load(&mut c, 0, 10);
+        load(&mut c, 1, 10);
+        let _loading = c.slot(2); // another thread is decompressing chunk 2
+        c.evict();
+        assert!(held(&c).contains(&2));
+        load(&mut c, 2, 10);
+        // Reporting the same load twice does not count its bytes twice.
+        c.loaded(2, 10);
+        assert_eq!(c.bytes, c.slots.iter().map(|s| s.size).sum::<usize>());
+        assert!(c.bytes <= 20, "{}", c.bytes);
+    }
 }

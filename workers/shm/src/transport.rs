@@ -50,6 +50,9 @@ use iceoryx2::response::Response;
 use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::request_response::PortFactory;
 use iceoryx2::identifiers::UniqueClientId;
+use iceoryx2::service::builder::request_response::{
+    RequestResponseCreateError, RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
 
 use crate::ShmError;
 use crate::frame::ShmFrame;
@@ -257,7 +260,16 @@ fn open_service(node: &Node<Svc>, cfg: &ShmConfig) -> Result<Factory, ShmError> 
         .max_clients(cfg.max_planners)
         .max_nodes(cfg.max_planners + 2)
         .open_or_create()
-        .map_err(|e| ShmError::ipc("service open_or_create", e))
+        .map_err(|e| match e {
+            // iceoryx2 waits (nanosleep) while another process creates the service; a signal that ends the
+            // wait is SIGTERM/SIGINT (the only signals our processes handle), i.e. a request to stop, not
+            // a failure: the caller stops cleanly as it does when a poll wait is interrupted.
+            RequestResponseOpenOrCreateError::RequestResponseOpenError(RequestResponseOpenError::Interrupt)
+            | RequestResponseOpenOrCreateError::RequestResponseCreateError(RequestResponseCreateError::Interrupt) => {
+                ShmError::Interrupted
+            }
+            e => ShmError::ipc("service open_or_create", e),
+        })
 }
 
 /// Sleeps between polls, doubling from 20 µs to [`MAX_POLL_SLEEP`]; handles SIGINT/SIGTERM.

@@ -43,6 +43,20 @@ pub struct ShardOutput {
     pub rejects_by_reason: BTreeMap<String, u64>,
 }
 
+impl ShardOutput {
+    /// The output of a shard the writer has finished.
+    pub fn from_info(info: ShardInfo, rejects_by_reason: BTreeMap<String, u64>) -> Self {
+        ShardOutput {
+            path: info.path,
+            digest_hex: info.digest_hex,
+            bytes: info.bytes,
+            n_frames: info.n_frames,
+            n_rejects: info.n_rejects,
+            rejects_by_reason,
+        }
+    }
+}
+
 /// Wall time spent per stage, summed over frames (microseconds; not deterministic, never in a shard).
 #[derive(Debug, Default)]
 pub struct StageClock {
@@ -468,12 +482,5 @@ pub fn run_shard_with(
     let t = Instant::now();
     let info: ShardInfo = writer.finish()?;
     StageClock::add(&clock.write_us, t);
-    Ok(ShardOutput {
-        path: info.path,
-        digest_hex: info.digest_hex,
-        bytes: info.bytes,
-        n_frames: info.n_frames,
-        n_rejects: info.n_rejects,
-        rejects_by_reason,
-    })
+    Ok(ShardOutput::from_info(info, rejects_by_reason))
 }

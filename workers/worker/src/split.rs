@@ -17,7 +17,7 @@
 //!   and frames given up after repeated planner deaths are computed in the perception process itself with
 //!   the same `process_frame`: same bytes, only slower.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, TryRecvError};
@@ -52,6 +52,14 @@ const CONNECT_POLL: Duration = Duration::from_millis(500);
 const ACK_TIMEOUT: Duration = Duration::from_secs(10);
 /// After this long without progress, a perception process says it is waiting for planners.
 const STALL_NOTICE: Duration = Duration::from_secs(10);
+
+/// Frames of the job's next shard that the perception side reads and hands to the planners while the
+/// current shard's last frames are planned, so that neither the planners nor a model-running source idle
+/// at shard boundaries (finishing the shard, completing the lease, leasing the next one). Their outcomes
+/// wait in the runner for the next lease; if that lease is another shard or job they are dropped (the
+/// shard's own run computes every frame it does not find). Outcomes are keyed by frame id and the job
+/// spec's digest, and are the same bytes whoever computes them, so the shards do not change.
+pub const LOOKAHEAD_FRAMES: u64 = 4;
 
 /// The default instance name: `vega-<cluster>` (host-local: iceoryx2 services live in this host's
 /// `/dev/shm` and `/tmp/iceoryx2`).
@@ -464,12 +472,32 @@ pub struct PerceptionShardStats {
     pub from_planners: u64,
     /// Frames computed in this process (did not fit the service, or given up after planner deaths).
     pub local: u64,
+    /// Frames of this shard handed to the planners during the previous shard (see [`LOOKAHEAD_FRAMES`]);
+    /// they are counted in `from_planners` too.
+    pub from_lookahead: u64,
+}
+
+/// Lookahead frames of the next shard (see [`LOOKAHEAD_FRAMES`]).
+#[derive(Debug, Default)]
+struct Ahead {
+    /// The job spec digest they belong to.
+    digest: u64,
+    /// Handed to the producer, no outcome yet.
+    pending: BTreeSet<u64>,
+    /// Outcomes waiting for their shard's run.
+    done: BTreeMap<u64, FrameOutcome>,
+    /// `frame_end` of the last shard this runner completed for the job. Lookahead is on while the leases
+    /// come in frame order (one perception worker per job, as `vega up` runs it) and off once a lease
+    /// does not continue the previous one (several perception workers share the job), so no worker
+    /// keeps computing frames that another worker's shard computes.
+    last_end: Option<u64>,
 }
 
 /// The perception side: one producer, kept across shards (planners stay connected between leases).
 pub struct PerceptionRunner {
     cfg: ShmConfig,
     producer: Mutex<Option<FrameProducer>>,
+    ahead: Mutex<Ahead>,
 }
 
 /// The outcome of a source error, exactly as [`run_frame`] makes it.
@@ -518,7 +546,7 @@ impl PerceptionRunner {
     /// A runner for the instance `cfg` names; the producer is created with the first frame (sized for at
     /// least that frame).
     pub fn new(cfg: ShmConfig) -> Self {
-        Self { cfg: ShmConfig { handle_signals: false, ..cfg }, producer: Mutex::new(None) }
+        Self { cfg: ShmConfig { handle_signals: false, ..cfg }, producer: Mutex::new(None), ahead: Mutex::new(Ahead::default()) }
     }
 
     /// The producer's counters so far (None before the first frame).
@@ -566,9 +594,42 @@ impl PerceptionRunner {
         let (context, digest) = spec_context(spec);
         let mut writer = ShardWriter::create(out_dir, shard_meta(spec, source.as_ref(), shard))?;
         let mut guard = self.lock();
+        let mut ahead = self.ahead.lock().unwrap_or_else(|p| p.into_inner());
         let mut local_ctx: Option<FrameContext> = None;
         let mut stats = PerceptionShardStats::default();
         let mut ready: BTreeMap<u64, FrameOutcome> = BTreeMap::new();
+        let range = shard.frame_start..shard.frame_end;
+        // The previous run's lookahead: keep what belongs to this shard; anything else in the producer
+        // (another shard's or job's frames) is dropped before this shard's frames go in.
+        if ahead.digest != digest || ahead.pending.iter().any(|id| !range.contains(id)) {
+            if !ahead.pending.is_empty()
+                && let Some(p) = guard.as_mut()
+            {
+                p.abandon();
+            }
+            ahead.pending.clear();
+        }
+        if ahead.digest != digest {
+            ahead.done.clear();
+            ahead.last_end = None;
+        }
+        ahead.digest = digest;
+        for (id, outcome) in std::mem::take(&mut ahead.done) {
+            if range.contains(&id) {
+                ready.insert(id, outcome);
+                stats.from_planners += 1;
+                stats.from_lookahead += 1;
+            }
+        }
+        stats.from_lookahead += ahead.pending.len() as u64;
+        // Frames the reader skips: outcomes already here, or in the planners' hands.
+        let skip: BTreeSet<u64> = ready.keys().chain(ahead.pending.iter()).copied().collect();
+        let in_order = ahead.last_end.is_none_or(|e| e == shard.frame_start);
+        let look_end = if in_order {
+            shard.frame_end.saturating_add(LOOKAHEAD_FRAMES.min(u64::from(spec.frames_per_shard.max(1)))).min(spec.frame_end)
+        } else {
+            shard.frame_end
+        };
         let mut next_write = shard.frame_start;
         let mut rejects_by_reason = BTreeMap::new();
         let (mut done, mut rejects) = (0u64, 0u64);
@@ -578,8 +639,9 @@ impl PerceptionRunner {
         let reader_cancel = &reader_cancel;
         let result = std::thread::scope(|s| -> Result<(), WorkerError> {
             let (tx, rx) = mpsc::sync_channel::<(u64, Result<Frame, PerceptionError>)>(READ_AHEAD);
+            let skip = &skip;
             s.spawn(move || {
-                for id in shard.frame_start..shard.frame_end {
+                for id in (shard.frame_start..look_end).filter(|id| !skip.contains(id)) {
                     if cancel.load(Ordering::Relaxed) || reader_cancel.load(Ordering::Relaxed) {
                         break;
                     }
@@ -602,11 +664,14 @@ impl PerceptionRunner {
                     if let Some(p) = guard.as_mut() {
                         p.abandon();
                     }
+                    ahead.pending.clear();
                     return Err(WorkerError::Cancelled);
                 }
                 let mut progressed = false;
-                // Feed: keep at most READ_AHEAD frames queued in the producer.
-                while reader_open && guard.as_ref().is_none_or(|p| p.queued() < READ_AHEAD) {
+                let complete = next_write >= shard.frame_end;
+                // Feed: keep at most READ_AHEAD frames queued in the producer (all that is left once the
+                // shard is complete: only lookahead frames remain then, and the lease should not wait).
+                while reader_open && (complete || guard.as_ref().is_none_or(|p| p.queued() < READ_AHEAD)) {
                     let (id, frame) = match rx.try_recv() {
                         Ok(x) => x,
                         Err(TryRecvError::Empty) => break,
@@ -616,13 +681,22 @@ impl PerceptionRunner {
                         }
                     };
                     progressed = true;
+                    let lookahead = id >= shard.frame_end;
                     let frame = match frame {
                         Ok(f) => f,
+                        Err(e) if lookahead => {
+                            ahead.done.insert(id, source_reject(id, &e));
+                            continue;
+                        }
                         Err(e) => {
                             ready.insert(id, source_reject(id, &e));
                             continue;
                         }
                     };
+                    // A lookahead frame goes to the planners or nowhere (its own shard's run computes it).
+                    if lookahead && frame.try_point_map().is_err() {
+                        continue;
+                    }
                     let local_ctx = &mut local_ctx;
                     let mut run_local = |input: &FrameInput<'_>| {
                         let ctx = local_ctx.get_or_insert_with(|| FrameContext::new(&params));
@@ -651,6 +725,11 @@ impl PerceptionRunner {
                     };
                     if fits && let Some(p) = guard.as_mut() {
                         p.enqueue(sf).map_err(shm_err)?;
+                        if lookahead {
+                            ahead.pending.insert(id);
+                        }
+                    } else if lookahead {
+                        continue;
                     } else {
                         let pm = vega_geometry::PointMap::new(sf.width as usize, sf.height as usize, &sf.points, sf.mask.as_deref())
                             .map_err(|e| WorkerError::Source(format!("frame {id}: {e}")))?;
@@ -672,6 +751,14 @@ impl PerceptionRunner {
                     progressed |= p.poll().map_err(shm_err)?;
                     while let Some(r) = p.take_result() {
                         progressed = true;
+                        let was_ahead = r.context_digest == digest && ahead.pending.remove(&r.frame_id);
+                        if was_ahead && r.frame_id >= shard.frame_end {
+                            let outcome = decode_outcome(&r.bytes)?;
+                            if outcome.frame_id() == r.frame_id {
+                                ahead.done.insert(r.frame_id, outcome);
+                            }
+                            continue;
+                        }
                         let ours = r.context_digest == digest && (next_write..shard.frame_end).contains(&r.frame_id);
                         if ours && !ready.contains_key(&r.frame_id) {
                             let outcome = decode_outcome(&r.bytes)?;
@@ -690,6 +777,8 @@ impl PerceptionRunner {
                     let failed: Vec<u64> = p.stats().failed[failed_seen.min(p.stats().failed.len())..].to_vec();
                     failed_seen += failed.len();
                     for id in failed {
+                        // a lookahead frame given up: its own shard's run computes it
+                        ahead.pending.remove(&id);
                         if (next_write..shard.frame_end).contains(&id) && !ready.contains_key(&id) {
                             let ctx = local_ctx.get_or_insert_with(|| FrameContext::new(&params));
                             ready.insert(id, run_frame(source, id, spec, &params, ctx, clock));
@@ -714,7 +803,9 @@ impl PerceptionRunner {
                     progress(ShardProgress { frames_done: done, rejects, frames_total: shard.n_frames() });
                 }
                 clock.write_us.fetch_add(t.elapsed().as_micros() as u64, Ordering::Relaxed);
-                if next_write >= shard.frame_end {
+                // Done when every frame is written and the lookahead frames are handed over.
+                if next_write >= shard.frame_end && !reader_open {
+                    ahead.last_end = Some(shard.frame_end);
                     return Ok(());
                 }
                 if progressed {
@@ -742,15 +833,7 @@ impl PerceptionRunner {
         let t = Instant::now();
         let info: ShardInfo = writer.finish()?;
         clock.write_us.fetch_add(t.elapsed().as_micros() as u64, Ordering::Relaxed);
-        let out = ShardOutput {
-            path: info.path,
-            digest_hex: info.digest_hex,
-            bytes: info.bytes,
-            n_frames: info.n_frames,
-            n_rejects: info.n_rejects,
-            rejects_by_reason,
-        };
-        Ok((out, stats))
+        Ok((ShardOutput::from_info(info, rejects_by_reason), stats))
     }
 }
 
