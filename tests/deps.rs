@@ -23,8 +23,16 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
 #[test]
 fn no_forbidden_dependency_edges() {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    // The graph of the host platform only: offline, cargo has the sources of the crates the build used, and
+    // not those of other platforms' dependencies (android_system_properties, windows-sys, ...).
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let vv = Command::new(rustc).arg("-vV").output().expect("running rustc -vV");
+    let host = String::from_utf8_lossy(&vv.stdout)
+        .lines()
+        .find_map(|l| l.strip_prefix("host: ").map(str::to_owned))
+        .expect("rustc -vV names the host");
     let out = Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--offline", "--manifest-path"])
+        .args(["metadata", "--format-version", "1", "--offline", "--filter-platform", &host, "--manifest-path"])
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"))
         .output()
         .expect("running cargo metadata");

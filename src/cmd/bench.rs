@@ -21,6 +21,9 @@ enum Which {
         /// Timed repetitions per seed.
         #[arg(long, default_value_t = 20)]
         repeats: usize,
+        /// Threads of the pool the frames run in, as in `vega generate` (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
     },
     /// The paper's MPPI on the reference map and goals (or `--esdf`/`--goals` files).
     Mppi {
@@ -53,7 +56,12 @@ enum Which {
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.which {
-        Which::Geometry { json, repeats } => bench_geometry(json, repeats),
+        Which::Geometry { json, repeats, threads } => {
+            // inside the pool, as `vega generate` runs its frames: a stage's `rayon::join` then hands half
+            // of its work to the other worker instead of waking the pool from outside
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.unwrap_or(0)).build()?;
+            pool.install(|| bench_geometry(json, repeats))
+        }
         Which::Cluster(a) => super::cluster::run_bench_cluster(a),
         Which::Handoff { json, frames } => {
             let params = vega_shm::HandoffBenchParams { frames, ..Default::default() };
@@ -199,12 +207,15 @@ fn bench_geometry(json: bool, repeats: usize) -> anyhow::Result<()> {
             "{}",
             serde_json::json!({
                 "bench": "geometry", "width": 640, "height": 480, "grid": [200, 200], "seeds": 5,
-                "repeats": repeats,
+                "repeats": repeats, "threads": rayon::current_num_threads(),
                 "plane_fit_ms": p, "level_bev_visibility_ms": b, "esdf_ms": e, "total_ms": p + b + e,
             })
         );
     } else {
-        outln!("geometry (640×480, 200×200 grid, medians over 5 seeds × {repeats}):");
+        outln!(
+            "geometry (640×480, 200×200 grid, medians over 5 seeds × {repeats}, {} threads):",
+            rayon::current_num_threads()
+        );
         outln!("  plane fit                   {p:.3} ms");
         outln!("  levelling + BEV + visibility {b:.3} ms");
         outln!("  signed ESDF                 {e:.3} ms");

@@ -114,8 +114,12 @@ impl ShardRunner for SplitRunner {
     }
 }
 
-/// The real pipeline behind the lease loop.
-pub struct PipelineRunner;
+/// The real pipeline behind the lease loop. Shards run inside `pool` (as `vega generate` runs them), so
+/// the stages' `rayon::join`s start on a worker of the pool rather than waking it from the lease loop's
+/// blocking thread.
+pub struct PipelineRunner {
+    pub pool: rayon::ThreadPool,
+}
 
 impl ShardRunner for PipelineRunner {
     fn check(&self, spec: &JobSpec) -> Result<(), String> {
@@ -134,14 +138,25 @@ impl ShardRunner for PipelineRunner {
         let p = |sp: vega_worker::pipeline::ShardProgress| {
             progress(RunProgress { frames_done: sp.frames_done, rejects: sp.rejects, frames_total: sp.frames_total })
         };
-        vega_worker::pipeline::run_shard(spec, shard, out_dir, &p, cancel).map(to_run_output).map_err(to_run_error)
+        self.pool
+            .install(|| vega_worker::pipeline::run_shard(spec, shard, out_dir, &p, cancel))
+            .map(to_run_output)
+            .map_err(to_run_error)
     }
 }
 
 pub fn run_worker(args: WorkerArgs) -> anyhow::Result<()> {
-    if let Some(n) = args.threads {
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("configuring worker threads")?;
-    }
+    // whole-pipeline workers run shards in a pool of their own (`PipelineRunner`); the split's roles use
+    // the global pool (a planner plans its frames there, a perception worker its fallback frames)
+    let pipeline_pool = if args.role == Role::All {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads.unwrap_or(0));
+        Some(pool.thread_name(|i| format!("vega-pipeline-{i}")).build().context("configuring worker threads")?)
+    } else {
+        if let Some(n) = args.threads {
+            rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("configuring worker threads")?;
+        }
+        None
+    };
     let instance = args.shm_instance.clone().unwrap_or_else(|| split::default_instance(&args.cluster));
     if args.role == Role::Planner {
         let mut cfg = PlannerConfig::new(split::shm_config(&instance));
@@ -188,7 +203,10 @@ pub fn run_worker(args: WorkerArgs) -> anyhow::Result<()> {
                 tokio::task::spawn_blocking(move || r.0.finish(Duration::from_secs(2))).await??;
                 stats
             }
-            Role::All | Role::Planner => lease::run_lease_loop(cfg, Arc::new(PipelineRunner), rx).await?,
+            Role::All | Role::Planner => {
+                let pool = pipeline_pool.expect("a whole-pipeline worker has its pool (planners returned above)");
+                lease::run_lease_loop(cfg, Arc::new(PipelineRunner { pool }), rx).await?
+            }
         };
         eprintln!(
             "vega worker {id}: stopped after {} lease(s): {} accepted, {} duplicate, {} ignored, {} failed, {} abandoned",

@@ -201,6 +201,49 @@ pub(crate) struct VisScratch {
     /// Per bearing: the nearest range at which a ray starts observing; +∞ between calls.
     near: Vec<f32>,
     hits: Vec<u32>,
+    /// The second half's accumulators when the points are split over two threads (same invariants).
+    diff2: Vec<i32>,
+    near2: Vec<f32>,
+    hits2: Vec<u32>,
+}
+
+/// Frames with at least this many valid points accumulate visibility on two threads (`rayon::join` over
+/// the two halves of the points, each into its own arrays, then summed / minimised: integer counts and
+/// minima, so the result is bit-identical to one thread) when the current rayon pool has two or more.
+pub const VIS_PARALLEL_MIN_POINTS: usize = 32 * 1024;
+
+/// The scatter targets of [`accumulate`]: the index of each array's last slot is its dummy.
+struct Accum<'a> {
+    diff: &'a mut [i32],
+    near: &'a mut [f32],
+    hits: &'a mut [u32],
+}
+
+/// Phase A (vectorised, per chunk) and phase B (the scatter) of `(xs, ys, zs)` into `acc`; returns the
+/// number of obstacle points.
+fn accumulate(k: &Kernel, (xs, ys, zs): (&[f32], &[f32], &[f32]), acc: Accum<'_>) -> usize {
+    let Accum { diff, near, hits } = acc;
+    let (dummy_diff, dummy_b, dummy_hit) = (diff.len() - 1, near.len() - 1, hits.len() - 1);
+    let mut out = PhaseA::default();
+    let mut n_obstacle_points = 0usize;
+    for ((cx, cy), cz) in xs.chunks(CHUNK).zip(ys.chunks(CHUNK)).zip(zs.chunks(CHUNK)) {
+        let len = cx.len().min(CHUNK);
+        n_obstacle_points += crate::simd::vis_phase_a(k, cx, cy, cz, &mut out) as usize;
+        // phase B: scatter (every index is in range or the dummy slot)
+        for i in 0..len {
+            let h = (out.hit[i] as usize).min(dummy_hit);
+            hits[h] += 1;
+            let (a0, a1) = (
+                (out.d0[i] as usize).min(dummy_diff),
+                (out.d1[i] as usize).min(dummy_diff),
+            );
+            diff[a0] += 1;
+            diff[a1] -= 1;
+            let b = (out.bin[i] as usize).min(dummy_b);
+            near[b] = near[b].min(out.near[i]);
+        }
+    }
+    n_obstacle_points
 }
 
 /// The camera → robot transform in f32.
@@ -292,32 +335,46 @@ pub(crate) fn visibility_with(
     }
     s.hits.clear();
     s.hits.resize(dummy_hit + 1, 0);
+    let n = xs.len().min(ys.len()).min(zs.len());
+    let parallel = n >= VIS_PARALLEL_MIN_POINTS && rayon::current_num_threads() >= 2;
+    if parallel && s.diff2.len() != dummy_diff + 1 {
+        s.diff2.clear();
+        s.diff2.resize(dummy_diff + 1, 0);
+        s.near2.clear();
+        s.near2.resize(dummy_b + 1, f32::INFINITY);
+    }
+    if parallel && s.hits2.len() != dummy_hit + 1 {
+        s.hits2.clear();
+        s.hits2.resize(dummy_hit + 1, 0);
+    }
 
     let k = Kernel::new(leveling, bev, params, &s.lut);
-    let n = xs.len().min(ys.len()).min(zs.len());
     let (xs, ys, zs) = (&xs[..n], &ys[..n], &zs[..n]);
     let diff = &mut s.diff[..dummy_diff + 1];
     let near = &mut s.near[..dummy_b + 1];
     let hits = &mut s.hits[..dummy_hit + 1];
-    let mut out = PhaseA::default();
-    let mut n_obstacle_points = 0usize;
-    for ((cx, cy), cz) in xs.chunks(CHUNK).zip(ys.chunks(CHUNK)).zip(zs.chunks(CHUNK)) {
-        let len = cx.len().min(CHUNK);
-        n_obstacle_points += crate::simd::vis_phase_a(&k, cx, cy, cz, &mut out) as usize;
-        // phase B: scatter (every index is in range or the dummy slot)
-        for i in 0..len {
-            let h = (out.hit[i] as usize).min(dummy_hit);
-            hits[h] += 1;
-            let (a0, a1) = (
-                (out.d0[i] as usize).min(dummy_diff),
-                (out.d1[i] as usize).min(dummy_diff),
-            );
-            diff[a0] += 1;
-            diff[a1] -= 1;
-            let b = (out.bin[i] as usize).min(dummy_b);
-            near[b] = near[b].min(out.near[i]);
+    let n_obstacle_points = if parallel {
+        // halves on chunk boundaries, so each half's chunks are the one-thread run's chunks
+        let mid = (n / 2).div_ceil(CHUNK) * CHUNK;
+        let (diff2, near2, hits2) = (&mut s.diff2[..], &mut s.near2[..], &mut s.hits2[..]);
+        let (n0, n1) = rayon::join(
+            || accumulate(&k, (&xs[..mid], &ys[..mid], &zs[..mid]), Accum { diff: &mut *diff, near: &mut *near, hits: &mut *hits }),
+            || accumulate(&k, (&xs[mid..], &ys[mid..], &zs[mid..]), Accum { diff: &mut *diff2, near: &mut *near2, hits: &mut *hits2 }),
+        );
+        // merge, restoring the second half's all-zero / all-infinite invariants as it goes
+        for (a, b) in diff.iter_mut().zip(diff2.iter_mut()) {
+            *a += std::mem::take(b);
         }
-    }
+        for (a, b) in near.iter_mut().zip(near2.iter_mut()) {
+            *a = a.min(std::mem::replace(b, f32::INFINITY));
+        }
+        for (a, b) in hits.iter_mut().zip(hits2.iter_mut()) {
+            *a += std::mem::take(b);
+        }
+        n0 + n1
+    } else {
+        accumulate(&k, (xs, ys, zs), Accum { diff: &mut *diff, near: &mut *near, hits: &mut *hits })
+    };
     // the bearings reached are those whose `near` became finite (every ray in the fan sets it)
     let b_lo = near[..dummy_b]
         .iter()

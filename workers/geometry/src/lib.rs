@@ -34,7 +34,7 @@ mod rng;
 mod simd;
 mod types;
 
-pub use bev::{BevOccupancy, Visibility, bev_occupancy, visibility};
+pub use bev::{BevOccupancy, VIS_PARALLEL_MIN_POINTS, Visibility, bev_occupancy, visibility};
 pub use edt::{
     EdtScratch, MAX_SIDE, NO_FEATURE, PARALLEL_MIN_ROWS, edt, edt_squared, edt_squared_1d,
     signed_esdf, signed_esdf_into,

@@ -684,15 +684,20 @@ mod plane {
             let (pts, mask) = scene.render(160, 120, seed);
             let p = fit(&pts, &mask, 160, 120, seed).unwrap();
             let r = rot(ax, ay, az);
+            // the motion must keep the floor acceptable (a 0.3 m camera moved 0.2 m down is "on the
+            // floor" and rightly rejected): judged from the *expected* plane, so a bad fit still fails
+            let n = p.normal;
+            let rn = [0, 1, 2].map(|i| r[i][0] * n[0] + r[i][1] * n[1] + r[i][2] * n[2]);
+            let d2 = p.offset - (rn[0] * tx + rn[1] * ty + rn[2] * tz);
+            let rp = vega_geometry::RansacParams::default();
+            prop_assume!(d2 >= rp.min_camera_height + 0.05 && d2 <= rp.max_camera_height - 0.05);
+            prop_assume!((-rn[1]).clamp(-1.0, 1.0).acos().to_degrees() <= rp.max_tilt_deg - 2.0);
             let moved: Vec<[f32; 3]> = pts.iter().map(|q| {
                 let q = [q[0] as f64, q[1] as f64, q[2] as f64];
                 let m = |i: usize| (r[i][0] * q[0] + r[i][1] * q[1] + r[i][2] * q[2]) + [tx, ty, tz][i];
                 [m(0) as f32, m(1) as f32, m(2) as f32]
             }).collect();
             let p2 = fit(&moved, &mask, 160, 120, seed).unwrap();
-            let n = p.normal;
-            let rn = [0, 1, 2].map(|i| r[i][0] * n[0] + r[i][1] * n[1] + r[i][2] * n[2]);
-            let d2 = p.offset - (rn[0] * tx + rn[1] * ty + rn[2] * tz);
             prop_assert!(angle_deg(p2.normal, rn) < 0.05, "normal {:?} vs {:?}", p2.normal, rn);
             prop_assert!((p2.offset - d2).abs() < 1e-3, "offset {} vs {}", p2.offset, d2);
         }
@@ -854,6 +859,35 @@ mod visibility {
         let g2 = run(&scene, &p);
         let (ix, iy) = s.cell_of(4.2, 0.0).unwrap();
         assert_eq!(g2.classes.at(ix, iy), CellClass::Free as u8);
+    }
+
+    /// Frames with at least `VIS_PARALLEL_MIN_POINTS` valid points accumulate visibility on two threads:
+    /// classes, counts and obstacle points are identical to one thread (and so is the ESDF).
+    #[test]
+    fn two_thread_visibility_equals_one_thread() {
+        for seed in [1u64, 4, 9] {
+            let scene = Scene::random_indoor(seed);
+            let (pts, mask) = scene.render(320, 240, seed);
+            let pm = PointMap::new(320, 240, &pts, Some(&mask)).unwrap();
+            let params = GeometryParams::default();
+            let run = |threads| {
+                pool(threads).install(|| process_frame(&pm, &params, 0, &mut GeometryScratch::default()).unwrap())
+            };
+            let (one, two) = (run(1), run(2));
+            assert!(one.n_valid >= vega_geometry::VIS_PARALLEL_MIN_POINTS, "seed {seed}: the two-thread path runs");
+            assert!(one.n_obstacle_points > 0, "seed {seed}: obstacles in view");
+            assert_eq!(one.classes.data, two.classes.data, "seed {seed}");
+            assert_eq!(one.counts, two.counts, "seed {seed}");
+            assert_eq!(one.n_obstacle_points, two.n_obstacle_points, "seed {seed}");
+            assert_eq!(esdf_bits(&one.esdf), esdf_bits(&two.esdf), "seed {seed}");
+            // and the scratch is reusable: a second frame through the same scratch gives the same answer
+            let mut scratch = GeometryScratch::default();
+            let again = pool(2).install(|| {
+                process_frame(&pm, &params, 0, &mut scratch).unwrap();
+                process_frame(&pm, &params, 0, &mut scratch).unwrap()
+            });
+            assert_eq!(again.classes.data, one.classes.data, "seed {seed}: reused scratch");
+        }
     }
 
     /// The polar difference-array visibility agrees with a brute-force march of every ray through the grid
