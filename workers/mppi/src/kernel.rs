@@ -5,8 +5,8 @@
 //! counter-based RNG bits (SplitMix64 of the sample's Weyl state); Box–Muller; the clipped controls
 //! (stored) and the control terms; the unicycle (the heading carried as (cos θ, sin θ), rotated each step
 //! by a polynomial sincos of ω·Δt; positions stored); then the goal-distance terms and the bilinear ESDF
-//! lookup, from per-cell coefficients of the edge-padded grid (AVX-512: 4 gathers of 8 packed f32 pairs
-//! per 16 lanes; elsewhere 4 f32 gathers) and three fused multiply-adds. The clipped controls are kept
+//! lookup, from per-cell coefficients of the edge-padded grid (AVX-512: one 128-bit load of each lane's
+//! four coefficients and a 4×4 transpose; AVX2: 4 f32 gathers) and three fused multiply-adds. The clipped controls are kept
 //! in the caller-owned scratch (`BLOCK_SAMPLES × H × 2` f32, L2-resident) for the block's weighted sums,
 //! which are accumulated per lane in sample order (f32, 8 fused terms), then over the 16 lanes in a fixed
 //! tree in f64: the same order in every backend and for every thread count.

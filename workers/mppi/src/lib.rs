@@ -89,9 +89,10 @@ impl<'a> EsdfView<'a> {
         }
         if self.nx > (1 << 24)
             || self.ny > (1 << 24)
-            || (self.nx as u64 + 2) * (self.ny as u64 + 2) > i32::MAX as u64
+            || (self.nx as u64 + 2) * (self.ny as u64 + 2) > i32::MAX as u64 / 4
         {
-            return bad(format!("grid {}×{} is too large", self.nx, self.ny));
+            // the kernel addresses each padded cell's four f32 coefficients with one i32 index
+            return bad(format!("grid {}×{} is too large (at most 2^29 padded cells)", self.nx, self.ny));
         }
         let r = self.resolution;
         if !(r.is_finite() && r > 1e-6 && r < 1e6) {

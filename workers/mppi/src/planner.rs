@@ -142,8 +142,7 @@ pub struct Planner {
     /// The ESDF with a one-cell border replicating its edges, `(nx + 2) × (ny + 2)`, x-index-major.
     padded: Vec<f32>,
     /// Its bilinear coefficients (`simd::bilinear_grid`).
-    coef_p: Vec<[f32; 2]>,
-    coef_q: Vec<[f32; 2]>,
+    coef: Vec<[f32; 4]>,
 }
 
 impl Planner {
@@ -166,8 +165,7 @@ impl Planner {
             best_v: Vec::new(),
             best_w: Vec::new(),
             padded: Vec::new(),
-            coef_p: Vec::new(),
-            coef_q: Vec::new(),
+            coef: Vec::new(),
         }
     }
 
@@ -212,21 +210,16 @@ impl Planner {
 
         let f = |x: f64| x as f32;
         pad_grid(esdf, &mut self.padded);
-        crate::simd::bilinear_grid(
-            &self.padded,
-            esdf.ny + 2,
-            &mut self.coef_p,
-            &mut self.coef_q,
-        );
+        crate::simd::bilinear_grid(&self.padded, esdf.ny + 2, &mut self.coef);
         let nominal = nominal_controls(goal, &p);
         for (t, u) in nominal.iter().enumerate() {
             self.nominal_v[t] = u[0];
             self.nominal_w[t] = u[1];
         }
 
-        let Some(grid) = crate::simd::GatherGrid::new(&self.coef_p, &self.coef_q) else {
+        let Some(grid) = crate::simd::GatherGrid::new(&self.coef) else {
             return Err(MppiError::InvalidEsdf(format!(
-                "grid {}×{} is too small",
+                "grid {}×{} is empty or too large",
                 esdf.nx, esdf.ny
             )));
         };

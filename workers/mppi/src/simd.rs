@@ -105,45 +105,37 @@ pub(crate) trait Simd: Copy + Send + Sync + 'static {
 
 /// Per-cell bilinear coefficients of a row-major grid with row stride `stride` (the edge-padded ESDF):
 /// for the cell at `b` with corners `v00 = d[b]`, `v01 = d[b + 1]`, `v10 = d[b + stride]`,
-/// `v11 = d[b + stride + 1]`, `p[b] = (v00, v01 − v00)` and `q[b] = (v10 − v00, (v11 − v10) − (v01 − v00))`,
-/// so that the interpolant is `(c0 + c_y·t_y) + (c_x + c_xy·t_y)·t_x`: three fused multiply-adds, both
-/// pairs at the same index (AVX-512 gathers each as one u64). Corners beyond the grid (the last row and
-/// column, never interpolated) count as 0.
-pub(crate) fn bilinear_grid(
-    d: &[f32],
-    stride: usize,
-    p: &mut Vec<[f32; 2]>,
-    q: &mut Vec<[f32; 2]>,
-) {
-    p.clear();
-    q.clear();
+/// `v11 = d[b + stride + 1]`, `c[b] = (v00, v01 − v00, v10 − v00, (v11 − v10) − (v01 − v00))`, so that
+/// the interpolant is `(c0 + c_y·t_y) + (c_x + c_xy·t_y)·t_x`: three fused multiply-adds, all four
+/// coefficients in one 16-byte record (AVX-512 loads each lane's record with one 128-bit load; AVX2
+/// gathers the four f32). Corners beyond the grid (the last row and column, never interpolated) count
+/// as 0.
+pub(crate) fn bilinear_grid(d: &[f32], stride: usize, c: &mut Vec<[f32; 4]>) {
+    c.clear();
     let at = |i: usize| d.get(i).copied().unwrap_or(0.0);
-    for (b, &v00) in d.iter().enumerate() {
+    c.extend(d.iter().enumerate().map(|(b, &v00)| {
         let (v01, v10, v11) = (at(b + 1), at(b + stride), at(b + stride + 1));
-        p.push([v00, v01 - v00]);
-        q.push([v10 - v00, (v11 - v10) - (v01 - v00)]);
-    }
+        [v00, v01 - v00, v10 - v00, (v11 - v10) - (v01 - v00)]
+    }));
 }
 
-/// A grid prepared for `Simd::corners` (`bilinear_grid`), checked once (not per gather): `p` and `q` of
-/// equal length at most `i32::MAX`, and `stride` the row stride of the grid they describe.
+/// A grid prepared for `Simd::corners` (`bilinear_grid`), checked once (not per gather): `c` non-empty
+/// with at most `i32::MAX / 4` cells (so every f32 index `4·b + k` of the flattened records fits an i32).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct GatherGrid<'a> {
-    p: &'a [[f32; 2]],
-    q: &'a [[f32; 2]],
+    c: &'a [[f32; 4]],
     hi: i32,
 }
 
 impl<'a> GatherGrid<'a> {
-    /// `None` when the slices are empty, too long or disagree in length.
-    pub(crate) fn new(p: &'a [[f32; 2]], q: &'a [[f32; 2]]) -> Option<Self> {
-        if p.is_empty() || p.len() != q.len() || p.len() > i32::MAX as usize {
+    /// `None` when the slice is empty or too long.
+    pub(crate) fn new(c: &'a [[f32; 4]]) -> Option<Self> {
+        if c.is_empty() || c.len() > i32::MAX as usize / 4 {
             return None;
         }
         Some(GatherGrid {
-            p,
-            q,
-            hi: (p.len() - 1) as i32,
+            c,
+            hi: (c.len() - 1) as i32,
         })
     }
 }
@@ -324,10 +316,10 @@ impl Simd for Portable {
     fn corners(self, g: &GatherGrid<'_>, base: Self::I) -> (Self::F, Self::F, Self::F, Self::F) {
         let b: [usize; LANES] = lanes!(|i| base[i].clamp(0, g.hi) as usize);
         (
-            lanes!(|i| g.p[b[i]][0]),
-            lanes!(|i| g.p[b[i]][1]),
-            lanes!(|i| g.q[b[i]][0]),
-            lanes!(|i| g.q[b[i]][1]),
+            lanes!(|i| g.c[b[i]][0]),
+            lanes!(|i| g.c[b[i]][1]),
+            lanes!(|i| g.c[b[i]][2]),
+            lanes!(|i| g.c[b[i]][3]),
         )
     }
     #[inline(always)]
@@ -677,23 +669,20 @@ mod x86 {
             unsafe {
                 let lo_v = _mm256_setzero_si256();
                 let hi_v = _mm256_set1_epi32(g.hi);
-                let one = _mm256_set1_epi32(1);
-                // f32 index of the first element of each cell's pair: 2·b (b ≤ hi < 2^31 - 1, and the
-                // slices hold at most i32::MAX cells, so 2·b + 1 fits in the 32-bit index for every grid
-                // `EsdfView::validate` accepts).
-                let b2 = two!(base, |x| {
+                // f32 index of each cell's record: 4·b (b ≤ hi, and `GatherGrid::new` bounds the cells by
+                // i32::MAX / 4, so 4·b + 3 fits the 32-bit index)
+                let b4 = two!(base, |x| {
                     let b = _mm256_min_epi32(_mm256_max_epi32(x, lo_v), hi_v);
-                    _mm256_add_epi32(b, b)
+                    _mm256_slli_epi32::<2>(b)
                 });
-                let b2n = two!(b2, |x| _mm256_add_epi32(x, one));
-                let (pp, qp) = (g.p.as_ptr() as *const f32, g.q.as_ptr() as *const f32);
-                // SAFETY: b is clamped to [0, cells - 1], so elements 2b and 2b + 1 of the flattened
-                // pair slices (2·cells f32 each) are in bounds.
+                let cp = g.c.as_ptr() as *const f32;
+                // SAFETY: b is clamped to [0, cells - 1], so elements 4b .. 4b + 3 of the flattened
+                // records (4·cells f32) are in bounds.
                 (
-                    two!(b2, |x| _mm256_i32gather_ps::<4>(pp, x)),
-                    two!(b2n, |x| _mm256_i32gather_ps::<4>(pp, x)),
-                    two!(b2, |x| _mm256_i32gather_ps::<4>(qp, x)),
-                    two!(b2n, |x| _mm256_i32gather_ps::<4>(qp, x)),
+                    two!(b4, |x| _mm256_i32gather_ps::<4>(cp, x)),
+                    two!(b4, |x| _mm256_i32gather_ps::<4>(cp.add(1), x)),
+                    two!(b4, |x| _mm256_i32gather_ps::<4>(cp.add(2), x)),
+                    two!(b4, |x| _mm256_i32gather_ps::<4>(cp.add(3), x)),
                 )
             }
         }
@@ -963,26 +952,33 @@ mod x86 {
                     _mm512_max_epi32(base, _mm512_setzero_si512()),
                     _mm512_set1_epi32(g.hi),
                 );
-                let (pp, qp) = (g.p.as_ptr() as *const f64, g.q.as_ptr() as *const f64);
-                let (b_lo, b_hi) = (_mm512_castsi512_si256(b), _mm512_extracti64x4_epi64::<1>(b));
-                // SAFETY: b is clamped to [0, cells - 1] and each slice holds `cells` pairs of f32
-                // (8 bytes, gathered as one f64 bit pattern): every gathered element is in bounds.
-                let gather = |base: *const f64| {
-                    let lo = _mm512_i32gather_pd::<8>(b_lo, base);
-                    let hi = _mm512_i32gather_pd::<8>(b_hi, base);
-                    (_mm512_castpd_ps(lo), _mm512_castpd_ps(hi))
+                // Each lane's 16-byte record by one 128-bit load (on AMD cores sixteen loads and a 4×4
+                // transpose per 128-bit block issue faster than 8-lane gathers): vector `r_k` holds the
+                // records of lanes k, k + 4, k + 8, k + 12 in its blocks 0..3, so the in-block transpose
+                // leaves c0, c_y, c_x, c_xy of lanes 0..15 in order.
+                let mut idx = [0i32; LANES];
+                _mm512_storeu_si512(idx.as_mut_ptr() as *mut _, b);
+                let cp = g.c.as_ptr() as *const f32;
+                // SAFETY: every idx is clamped to [0, cells - 1]; record idx spans f32 4·idx .. 4·idx + 3.
+                let ld = |i: usize| _mm_loadu_ps(cp.add(4 * idx[i] as usize));
+                let row = |k: usize| {
+                    let z = _mm512_castps128_ps512(ld(k));
+                    let z = _mm512_insertf32x4::<1>(z, ld(k + 4));
+                    let z = _mm512_insertf32x4::<2>(z, ld(k + 8));
+                    _mm512_insertf32x4::<3>(z, ld(k + 12))
                 };
-                let even =
-                    _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-                let odd =
-                    _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
-                let (pl, ph) = gather(pp);
-                let (ql, qh) = gather(qp);
+                let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+                let t0 = _mm512_unpacklo_ps(r0, r1);
+                let t1 = _mm512_unpackhi_ps(r0, r1);
+                let t2 = _mm512_unpacklo_ps(r2, r3);
+                let t3 = _mm512_unpackhi_ps(r2, r3);
+                let pd = _mm512_castps_pd;
+                let ps = _mm512_castpd_ps;
                 (
-                    _mm512_permutex2var_ps(pl, even, ph),
-                    _mm512_permutex2var_ps(pl, odd, ph),
-                    _mm512_permutex2var_ps(ql, even, qh),
-                    _mm512_permutex2var_ps(ql, odd, qh),
+                    ps(_mm512_unpacklo_pd(pd(t0), pd(t2))),
+                    ps(_mm512_unpackhi_pd(pd(t0), pd(t2))),
+                    ps(_mm512_unpacklo_pd(pd(t1), pd(t3))),
+                    ps(_mm512_unpackhi_pd(pd(t1), pd(t3))),
                 )
             }
         }
