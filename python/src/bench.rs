@@ -154,7 +154,8 @@ impl PyBench {
 
     /// The training items of the bench, one per (frame, goal, modality) for the given modalities, in frame
     /// id, goal index, modality order: `(frame_ids uint64, goal_indices uint32, modality_ids uint8)` with
-    /// modality ids 0 = text, 1 = box, 2 = wp. Reads every frame's goals (no image decoding).
+    /// modality ids 0 = text, 1 = box, 2 = wp. From the shards' `vega.items` records (no chunk read);
+    /// shards written before those existed are scanned frame by frame.
     fn items<'py>(
         &self,
         py: Python<'py>,
@@ -165,13 +166,12 @@ impl PyBench {
         let (f, g, m) = py
             .detach(|| -> Result<_, vega_shard::ShardError> {
                 let (mut f, mut g, mut m) = (Vec::new(), Vec::new(), Vec::new());
-                for id in bench.frame_ids() {
-                    let Some(rec) = bench.read_frame(id)? else { continue };
-                    for goal in &rec.goals {
-                        for md in goal.modalities() {
+                for fm in bench.goal_modalities()? {
+                    for k in 0..fm.masks.len() {
+                        for md in fm.modalities(k) {
                             if wanted.contains(&md) {
-                                f.push(id);
-                                g.push(goal.index);
+                                f.push(fm.frame_id);
+                                g.push(fm.indices[k]);
                                 m.push(modality_id(md));
                             }
                         }

@@ -259,12 +259,17 @@ impl ChunkBudget {
 
     /// The accepted frame `frame_id` of `bench` (`None` when it holds no such frame), within the budget.
     pub fn read_frame(&self, bench: &Bench, frame_id: u64) -> Result<Option<FrameRecord>, ShardError> {
+        self.read_frame_parts(bench, frame_id, true)
+    }
+
+    /// [`Self::read_frame`]; `grids = false` leaves the ESDF and class grids out (empty `data`).
+    pub fn read_frame_parts(&self, bench: &Bench, frame_id: u64, grids: bool) -> Result<Option<FrameRecord>, ShardError> {
         let Some(reader) = bench.shard_of(frame_id) else { return Ok(None) };
         let budget = self.bytes();
         if reader.chunk_cache_bytes() != budget {
             reader.set_chunk_cache_bytes(budget);
         }
-        let rec = reader.read_frame(frame_id)?;
+        let rec = reader.read_frame_parts(frame_id, grids)?;
         let shards = bench.shards();
         let Some(k) = shards.iter().position(|s| std::ptr::eq(s, reader)) else { return Ok(rec) };
         let mut recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
@@ -296,7 +301,7 @@ pub fn build_many(
 ) -> Result<Vec<Option<FrameTuples>>, (u64, ShardError)> {
     type Built = Result<Option<FrameTuples>, ShardError>;
     let one = |dec: &mut ImageDecoder, id: u64| -> Built {
-        match budget.read_frame(bench, id)? {
+        match budget.read_frame_parts(bench, id, spec.esdf)? {
             None => Ok(None),
             Some(rec) => frame_tuples(dec, rec, spec).map(Some),
         }

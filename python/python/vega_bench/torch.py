@@ -119,8 +119,11 @@ class VegaDataset(torch.utils.data.Dataset):
             keeps all of its frames while it is built).
         decode_threads: Rust threads that read and decode the frames of one batch (or of a read-ahead);
             ``None``: 1 inside a DataLoader worker, else up to 4.
-        read_ahead: On sequential access (item ``i`` then the items after it), decode this many following
-            frames together with the one asked for, on ``decode_threads`` threads (0 disables it).
+        read_ahead: On sequential access (item ``i`` then the items after it, or a batch then the batch
+            after it), decode this many following frames together with the ones asked for, on
+            ``decode_threads`` threads (0 disables it). The default, 7, gives each decode call 8 frames or
+            more: with 2 threads, 1 frame per call left one thread idle half of the time (VegaDataset items
+            at 240 x 320: 405 frames/s with 1, 532 with 7, on the 2-core development machine).
         background: Decode ahead on background Rust threads while Python builds the current item or
             batch (outside DataLoader workers only): ``read_ahead`` frames, at least as many as the last
             request needed, the next ones in order or the next ones a :class:`FrameGroupedSampler`
@@ -160,7 +163,7 @@ class VegaDataset(torch.utils.data.Dataset):
         transform: Optional[Callable[[Dict[str, Any]], Any]] = None,
         cache_frames: int = 4,
         decode_threads: Optional[int] = None,
-        read_ahead: int = 1,
+        read_ahead: int = 7,
         chunk_cache_mb: float = 64.0,
         background: bool = False,
     ) -> None:
@@ -328,10 +331,23 @@ class VegaDataset(torch.utils.data.Dataset):
         for f in [f for f in missing if f in self._ahead]:
             self._cache[f] = self._ahead.pop(f)
         missing = [f for f in missing if f not in self._cache]
+        extra: List[int] = []
+        if missing and len(positions) > 1 and not self.background and self.read_ahead > 0 \
+                and min(positions) <= self._last_pos + 1 <= max(positions) + 1:
+            # A batch following the last one: decode the frames after it in the same call (kept in the
+            # read-ahead store, moved to the cache when asked for).
+            hi = max(positions)
+            cand = range(hi + 1, min(hi + 1 + self.read_ahead, len(self._frames)))
+            extra = [f for f in (int(self._frames[p]) for p in cand) if f not in self._cache and f not in self._ahead]
         if missing:
-            got = bench._native.frame_tuples(missing, *self._native_args())
+            got = bench._native.frame_tuples(missing + extra, *self._native_args())
             for fid, d in zip(missing, got):
                 self._cache[fid] = self._wrap(fid, d)
+            for fid, d in zip(extra, got[len(missing):]):
+                if d is not None:
+                    self._ahead[fid] = self._wrap(fid, d)
+            while len(self._ahead) > max(4 * self.read_ahead, 64):
+                self._ahead.popitem(last=False)
         out = []
         for f in wanted:
             self._cache.move_to_end(f)

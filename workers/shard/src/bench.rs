@@ -112,6 +112,17 @@ impl Bench {
         self.shards[k].read_frame(frame_id)
     }
 
+    /// Every accepted frame's goals and their modalities, ascending frame id, over all shards (see
+    /// [`ShardReader::goal_modalities`]: no chunk is decompressed for shards with a `vega.items` record).
+    pub fn goal_modalities(&self) -> Result<Vec<crate::FrameModalities>> {
+        let mut out = Vec::with_capacity(self.frames.len());
+        for s in &self.shards {
+            out.extend(s.goal_modalities()?);
+        }
+        out.sort_by_key(|f| f.frame_id);
+        Ok(out)
+    }
+
     /// The shard holding accepted frame `frame_id`.
     pub fn shard_of(&self, frame_id: u64) -> Option<&ShardReader> {
         self.frames.get(&frame_id).map(|&k| &self.shards[k])

@@ -521,8 +521,7 @@ pub(crate) fn frame_record(
     info: vega::FrameInfo,
     goals: vega::FrameGoals,
     image: fg::CompressedImage,
-    esdf: &fg::Grid,
-    classes: &fg::Grid,
+    grids: Option<(&fg::Grid, &fg::Grid)>,
 ) -> Result<FrameRecord, String> {
     if goals.frame_id != info.frame_id {
         return Err(format!("vega.FrameGoals is for frame {}, vega.FrameInfo for {}", goals.frame_id, info.frame_id));
@@ -538,10 +537,15 @@ pub(crate) fn frame_record(
         origin_x: gi.origin_x,
         origin_y: gi.origin_y,
     };
-    let esdf = grid_back::<f32, 4>(esdf, spec, ESDF_FIELD, fg::packed_element_field::NumericType::Float32, f32::from_le_bytes)
-        .map_err(|e| format!("/bev/esdf: {e}"))?;
-    let classes = grid_back::<u8, 1>(classes, spec, CLASS_FIELD, fg::packed_element_field::NumericType::Uint8, |b| b[0])
-        .map_err(|e| format!("/bev/classes: {e}"))?;
+    let (esdf, classes) = match grids {
+        Some((esdf, classes)) => (
+            grid_back::<f32, 4>(esdf, spec, ESDF_FIELD, fg::packed_element_field::NumericType::Float32, f32::from_le_bytes)
+                .map_err(|e| format!("/bev/esdf: {e}"))?,
+            grid_back::<u8, 1>(classes, spec, CLASS_FIELD, fg::packed_element_field::NumericType::Uint8, |b| b[0])
+                .map_err(|e| format!("/bev/classes: {e}"))?,
+        ),
+        None => (Grid { spec, data: Vec::new() }, Grid { spec, data: Vec::new() }),
+    };
     if image.format != "jpeg" {
         return Err(format!("/camera/image has format {:?}, expected jpeg", image.format));
     }

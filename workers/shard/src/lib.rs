@@ -28,7 +28,13 @@
 //! Metadata: one MCAP metadata record named `vega.job` (see [`METADATA_NAME`]) with string values `format`
 //! (`vega-shard`), `format_version` (`1`), `shard_index`, `frame_start` (inclusive), `frame_end`
 //! (exclusive), `seed`, `source`, `software_version`, `models` (a JSON array of strings) and
-//! `job_spec_toml` (the whole job spec).
+//! `job_spec_toml` (the whole job spec). A second metadata record, `vega.items` (see
+//! [`ITEMS_METADATA_NAME`]), written when the shard is finished, lists every accepted frame's goals and
+//! their modalities (`version` `1`; `frames`: `ID:MASKS[/INDICES]` per frame, `;`-separated, ascending ids:
+//! one digit per goal in index order, bit 0 text, bit 1 box, bit 2 waypoint, and the goals' indices,
+//! comma-separated, when they are not `0..n`, as where detections were dropped), so that a training index of a dataset
+//! is built from the summaries without decompressing a chunk ([`ShardReader::goal_modalities`]). It is
+//! optional: shards written before it existed have none, and readers then scan `/vega/goals`.
 //!
 //! Grid layout: vega grids are x-major (`data[ix * ny + iy]`); Foxglove's `Grid` is row-major along its y
 //! axis (row `iy`, column `ix`: `data[iy * nx + ix]`). The writer transposes into the Foxglove layout and the
@@ -46,7 +52,7 @@ pub use bench::{
     Bench, Prediction, StraightParams, baseline_reference, baseline_straight, read_predictions_jsonl, straight_line,
     write_predictions_jsonl,
 };
-pub use reader::{ReadStats, ShardReader};
+pub use reader::{FrameModalities, ReadStats, ShardReader};
 pub use records::{
     DroppedGoalRecord, FrameRecord, GoalKindRecord, GoalRecord, ModalityRecord, RejectRecord, ShardMeta,
     TrajectoryRecord, encode_jpeg,
@@ -104,6 +110,8 @@ pub const MCAP_LIBRARY: &str = "vega-shard";
 pub const MCAP_PROFILE: &str = "";
 /// Name of the metadata record holding [`ShardMeta`].
 pub const METADATA_NAME: &str = "vega.job";
+/// Name of the metadata record listing each accepted frame's goal modalities (see the crate docs).
+pub const ITEMS_METADATA_NAME: &str = "vega.items";
 /// Format name and version written into the metadata record (`format`, `format_version`).
 pub const FORMAT_NAME: &str = "vega-shard";
 pub const FORMAT_VERSION: u32 = 1;

@@ -15,7 +15,12 @@ use vega_proto::vega;
 use crate::convert;
 use crate::records::{FrameRecord, RejectRecord, ShardMeta};
 use crate::writer::digest_file;
-use crate::{CHANNELS, FORMAT_NAME, FORMAT_VERSION, FRAME_PERIOD_NS, METADATA_NAME, Result, ShardError, io_err};
+use crate::records::ModalityRecord;
+use crate::writer::{ITEMS_VERSION, modality_mask};
+use crate::{
+    CHANNELS, FORMAT_NAME, FORMAT_VERSION, FRAME_PERIOD_NS, ITEMS_METADATA_NAME, METADATA_NAME, Result, ShardError,
+    io_err,
+};
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 /// Footer record: opcode (1) + length (8) + summary_start (8) + summary_offset_start (8) + crc (4).
@@ -157,8 +162,28 @@ pub struct ShardReader {
     channel_ids: [u16; CHANNELS.len()],
     frames: BTreeMap<u64, FrameLoc>,
     rejects: BTreeMap<u64, MsgLoc>,
+    /// Offset and length of the `vega.items` metadata record, when the shard has one.
+    items_loc: Option<(u64, u64)>,
     cache: Mutex<ChunkCache>,
     stats: Mutex<ReadStats>,
+}
+
+/// One accepted frame's goals and their modalities, from [`ShardReader::goal_modalities`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FrameModalities {
+    pub frame_id: u64,
+    /// Per goal, in index order: bit 0 text, bit 1 box, bit 2 waypoint.
+    pub masks: Vec<u8>,
+    /// The goals' indices (ascending; not always `0..n`: dropped detections leave gaps).
+    pub indices: Vec<u32>,
+}
+
+impl FrameModalities {
+    /// Goal `k`'s modalities in the order of [`crate::GoalRecord::modalities`] (text, box, waypoint).
+    pub fn modalities(&self, k: usize) -> impl Iterator<Item = ModalityRecord> + '_ {
+        let mask = self.masks.get(k).copied().unwrap_or(0);
+        ModalityRecord::ALL.into_iter().enumerate().filter(move |(b, _)| mask & (1 << b) != 0).map(|(_, m)| m)
+    }
 }
 
 impl std::fmt::Debug for ShardReader {
@@ -267,6 +292,7 @@ impl ShardReader {
         let mut chunks: Vec<ChunkIndex> = Vec::new();
         let mut stats_rec = None;
         let mut meta_index = None;
+        let mut items_loc = None;
         for rec in records(&summary) {
             let (opcode, body) = rec.map_err(|e| corrupt(format!("summary: {e}")))?;
             if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::CHUNK_INDEX | op::STATISTICS | op::METADATA_INDEX) {
@@ -283,6 +309,7 @@ impl ShardReader {
                 Record::ChunkIndex(ci) => chunks.push(ci),
                 Record::Statistics(s) => stats_rec = Some(s),
                 Record::MetadataIndex(mi) if mi.name == METADATA_NAME => meta_index = Some(mi),
+                Record::MetadataIndex(mi) if mi.name == ITEMS_METADATA_NAME => items_loc = Some((mi.offset, mi.length)),
                 _ => {}
             }
         }
@@ -425,6 +452,7 @@ impl ShardReader {
             channel_ids,
             frames,
             rejects,
+            items_loc,
             cache: Mutex::new(ChunkCache::new(Self::DEFAULT_CHUNK_CACHE_BYTES)),
             stats: Mutex::new(stats),
         })
@@ -481,20 +509,116 @@ impl ShardReader {
 
     /// The accepted frame `frame_id`, or `None` when this shard has no such accepted frame.
     pub fn read_frame(&self, frame_id: u64) -> Result<Option<FrameRecord>> {
+        self.read_frame_parts(frame_id, true)
+    }
+
+    /// [`Self::read_frame`], with `grids = false` leaving out the two grids: the `/bev/esdf` and
+    /// `/bev/classes` messages are not decoded, and the record's `esdf` and `classes` keep their
+    /// [`GridSpec`](vega_geometry::GridSpec) with empty `data` (for readers that need the goals and the image only).
+    pub fn read_frame_parts(&self, frame_id: u64, grids: bool) -> Result<Option<FrameRecord>> {
         let Some(loc) = self.frames.get(&frame_id).copied() else {
             return Ok(None);
         };
         let info: vega::FrameInfo = self.decode(loc.info, CH_FRAME, frame_id)?;
         let goals: vega::FrameGoals = self.decode(loc.goals, CH_GOALS, frame_id)?;
         let image: fg::CompressedImage = self.decode(loc.image, CH_IMAGE, frame_id)?;
-        let esdf: fg::Grid = self.decode(loc.esdf, CH_ESDF, frame_id)?;
-        let classes: fg::Grid = self.decode(loc.classes, CH_CLASSES, frame_id)?;
+        let grid_msgs = if grids {
+            let esdf: fg::Grid = self.decode(loc.esdf, CH_ESDF, frame_id)?;
+            let classes: fg::Grid = self.decode(loc.classes, CH_CLASSES, frame_id)?;
+            Some((esdf, classes))
+        } else {
+            None
+        };
         if info.frame_id != frame_id {
             return Err(self.corrupt(format!("the /vega/frame message at frame {frame_id}'s time says frame {}", info.frame_id)));
         }
-        convert::frame_record(info, goals, image, &esdf, &classes)
+        convert::frame_record(info, goals, image, grid_msgs.as_ref().map(|(e, c)| (e, c)))
             .map(Some)
             .map_err(|e| self.corrupt(format!("frame {frame_id}: {e}")))
+    }
+
+    /// Whether the shard has a `vega.items` record (shards written before it existed have none).
+    pub fn has_items_index(&self) -> bool {
+        self.items_loc.is_some()
+    }
+
+    /// Every accepted frame's goals and their modalities, ascending frame id: from the `vega.items`
+    /// record (one small read, no chunk decompressed) when the shard has one, else from each frame's
+    /// records. An index that disagrees with the shard's frames is an error naming the shard.
+    pub fn goal_modalities(&self) -> Result<Vec<FrameModalities>> {
+        let Some((offset, length)) = self.items_loc else {
+            return self.scan_goal_modalities();
+        };
+        let buf = self.read_at(offset, length)?;
+        let bad = |why: String| self.corrupt(format!("{ITEMS_METADATA_NAME} metadata: {why}"));
+        let map = match records(&buf).next() {
+            Some(Ok((op::METADATA, body))) => match parse_metadata_record(body) {
+                Ok((name, map)) if name == ITEMS_METADATA_NAME => map,
+                Ok((name, _)) => return Err(bad(format!("its index points at record {name:?}"))),
+                Err(e) => return Err(bad(e)),
+            },
+            _ => return Err(bad("its index does not point at a metadata record".into())),
+        };
+        match map.get("version").map(String::as_str) {
+            Some(v) if v == ITEMS_VERSION.to_string() => {}
+            v => return Err(bad(format!("version {v:?}, this reader knows {ITEMS_VERSION}"))),
+        }
+        let frames = map.get("frames").ok_or_else(|| bad("no `frames` value".into()))?;
+        let mut out = Vec::with_capacity(self.frames.len());
+        if !frames.is_empty() {
+            for part in frames.split(';') {
+                let (id, rest) = part.split_once(':').ok_or_else(|| bad(format!("entry {part:?} is not ID:MASKS")))?;
+                let frame_id: u64 = id.parse().map_err(|_| bad(format!("frame id {id:?} is not a number")))?;
+                let (masks, indices) = match rest.split_once('/') {
+                    Some((m, i)) => (m, Some(i)),
+                    None => (rest, None),
+                };
+                let masks: Vec<u8> = masks
+                    .bytes()
+                    .map(|c| match c {
+                        b'1'..=b'7' => Ok(c - b'0'),
+                        _ => Err(bad(format!("frame {frame_id}: goal modality digit {:?} outside 1..=7", c as char))),
+                    })
+                    .collect::<Result<_>>()?;
+                let indices: Vec<u32> = match indices {
+                    None => (0..masks.len() as u32).collect(),
+                    Some(list) => list
+                        .split(',')
+                        .map(|v| v.parse().map_err(|_| bad(format!("frame {frame_id}: goal index {v:?} is not a number"))))
+                        .collect::<Result<_>>()?,
+                };
+                if indices.len() != masks.len() || indices.windows(2).any(|w| w[0] >= w[1]) {
+                    return Err(bad(format!(
+                        "frame {frame_id}: {} modality digits and {} goal indices (ascending expected)",
+                        masks.len(),
+                        indices.len()
+                    )));
+                }
+                out.push(FrameModalities { frame_id, masks, indices });
+            }
+        }
+        if out.len() != self.frames.len() || out.iter().zip(self.frames.keys()).any(|(f, &id)| f.frame_id != id) {
+            return Err(bad(format!(
+                "lists {} frames, the shard's index {} (or in another order)",
+                out.len(),
+                self.frames.len()
+            )));
+        }
+        Ok(out)
+    }
+
+    /// [`Self::goal_modalities`] from the frames' own records (reads every chunk).
+    fn scan_goal_modalities(&self) -> Result<Vec<FrameModalities>> {
+        let mut out = Vec::with_capacity(self.frames.len());
+        for &frame_id in self.frames.keys() {
+            let rec = self.read_frame_parts(frame_id, false)?.ok_or_else(|| self.corrupt(format!("frame {frame_id} vanished")))?;
+            out.push(FrameModalities {
+                frame_id,
+                masks: rec.goals.iter().map(|g| modality_mask(&g.modalities())).collect(),
+                indices: rec.goals.iter().map(|g| g.index).collect(),
+            });
+        }
+        Ok(out)
     }
 
     /// The reject of `frame_id`, or `None` when this shard did not reject it.
@@ -564,6 +688,9 @@ impl ShardReader {
         }
         for &id in self.rejects.keys() {
             self.read_reject(id)?;
+        }
+        if self.items_loc.is_some() && self.goal_modalities()? != self.scan_goal_modalities()? {
+            return Err(self.corrupt(format!("the {ITEMS_METADATA_NAME} record disagrees with the frames' goals")));
         }
         Ok(())
     }

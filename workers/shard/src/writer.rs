@@ -12,10 +12,10 @@ use vega_proto::foxglove as fg;
 use vega_proto::vega;
 
 use crate::convert;
-use crate::records::{FrameRecord, RejectRecord, ShardMeta};
+use crate::records::{FrameRecord, ModalityRecord, RejectRecord, ShardMeta};
 use crate::{
-    CHANNELS, CHUNK_SIZE, FORMAT_NAME, FORMAT_VERSION, MAX_FRAME_ID, MCAP_LIBRARY, MCAP_PROFILE, METADATA_NAME,
-    Result, ShardError, ZSTD_LEVEL, io_err, shard_file_name,
+    CHANNELS, CHUNK_SIZE, FORMAT_NAME, FORMAT_VERSION, ITEMS_METADATA_NAME, MAX_FRAME_ID, MCAP_LIBRARY, MCAP_PROFILE,
+    METADATA_NAME, Result, ShardError, ZSTD_LEVEL, io_err, shard_file_name,
 };
 
 /// A finished shard.
@@ -45,6 +45,9 @@ pub struct ShardWriter {
     n_frames: u64,
     n_rejects: u64,
     buf: Vec<u8>,
+    /// The `vega.items` record's `frames` value so far (`ID:MASKS;` per accepted frame).
+    items: String,
+    write_items: bool,
 }
 
 /// The metadata record's map: `format`, `format_version`, `shard_index`, `frame_start`, `frame_end`, `seed`,
@@ -62,6 +65,20 @@ pub(crate) fn meta_map(meta: &ShardMeta) -> BTreeMap<String, String> {
     m.insert("models".to_string(), serde_json::Value::from(meta.models.clone()).to_string());
     m.insert("job_spec_toml".to_string(), meta.job_spec_toml.clone());
     m
+}
+
+/// Version of the `vega.items` record's layout.
+pub(crate) const ITEMS_VERSION: u32 = 1;
+
+/// A goal's modalities as the `vega.items` digit: bit 0 text, bit 1 box, bit 2 waypoint.
+pub(crate) fn modality_mask(m: &[ModalityRecord]) -> u8 {
+    m.iter().fold(0u8, |acc, m| {
+        acc | match m {
+            ModalityRecord::Text => 1,
+            ModalityRecord::Box => 2,
+            ModalityRecord::Waypoint => 4,
+        }
+    })
 }
 
 fn schema_of(name: &str) -> vega_proto::MessageSchema {
@@ -141,6 +158,8 @@ impl ShardWriter {
             n_frames: 0,
             n_rejects: 0,
             buf: Vec::with_capacity(1 << 20),
+            items: String::new(),
+            write_items: true,
         })
     }
 
@@ -198,9 +217,31 @@ impl ShardWriter {
         self.write_msg(5, id, &convert::transforms(frame))?;
         self.write_msg(6, id, &convert::frame_info(frame))?;
         self.write_msg(7, id, &convert::frame_goals(frame))?;
+        if !self.items.is_empty() {
+            self.items.push(';');
+        }
+        self.items.push_str(&id.to_string());
+        self.items.push(':');
+        self.items.extend(frame.goals.iter().map(|g| char::from(b'0' + modality_mask(&g.modalities()))));
+        if frame.goals.iter().enumerate().any(|(k, g)| g.index as usize != k) {
+            self.items.push('/');
+            for (k, g) in frame.goals.iter().enumerate() {
+                if k > 0 {
+                    self.items.push(',');
+                }
+                self.items.push_str(&g.index.to_string());
+            }
+        }
         self.last_frame = Some(id);
         self.n_frames += 1;
         Ok(())
+    }
+
+    /// Leaves out the `vega.items` record, as shards written before it existed have none (for tests of the
+    /// readers' fallback).
+    #[doc(hidden)]
+    pub fn omit_items_index(&mut self) {
+        self.write_items = false;
     }
 
     /// Writes one rejected frame (`/vega/reject`).
@@ -218,6 +259,13 @@ impl ShardWriter {
         let tmp = self.tmp_path.clone();
         let werr = |e: mcap::McapError| ShardError::Write { path: tmp.clone(), why: e.to_string() };
         let mut writer = self.writer.take().ok_or_else(|| ShardError::Write { path: tmp.clone(), why: "writer already finished".into() })?;
+        if self.write_items {
+            let map = BTreeMap::from([
+                ("version".to_string(), ITEMS_VERSION.to_string()),
+                ("frames".to_string(), std::mem::take(&mut self.items)),
+            ]);
+            writer.write_metadata(&Metadata { name: ITEMS_METADATA_NAME.to_string(), metadata: map }).map_err(werr)?;
+        }
         writer.finish().map_err(werr)?;
         let file = writer
             .into_inner()
@@ -287,7 +335,10 @@ fn validate_frame(f: &FrameRecord) -> Result<()> {
     if f.trajectories.len() != f.goals.len() {
         return bad(format!("{} goals but {} trajectories", f.goals.len(), f.trajectories.len()));
     }
-    for (g, t) in f.goals.iter().zip(&f.trajectories) {
+    for (k, (g, t)) in f.goals.iter().zip(&f.trajectories).enumerate() {
+        if k > 0 && g.index <= f.goals[k - 1].index {
+            return bad(format!("goal indices must increase: goal {} follows goal {}", g.index, f.goals[k - 1].index));
+        }
         if g.index != t.goal_index {
             return bad(format!("goal {} is paired with the trajectory of goal {}", g.index, t.goal_index));
         }

@@ -365,3 +365,115 @@ fn readers_share_across_threads() {
     });
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Every frame's goal modalities as `read_frame` gives them.
+fn scanned_modalities(r: &ShardReader) -> Vec<FrameModalities> {
+    r.frame_ids()
+        .into_iter()
+        .map(|id| {
+            let rec = r.read_frame(id).unwrap().unwrap();
+            let masks = rec
+                .goals
+                .iter()
+                .map(|g| {
+                    g.modalities().iter().fold(0u8, |a, m| {
+                        a | match m {
+                            ModalityRecord::Text => 1,
+                            ModalityRecord::Box => 2,
+                            ModalityRecord::Waypoint => 4,
+                        }
+                    })
+                })
+                .collect();
+            FrameModalities { frame_id: id, masks, indices: rec.goals.iter().map(|g| g.index).collect() }
+        })
+        .collect()
+}
+
+#[test]
+fn the_items_index_lists_every_frames_goal_modalities_without_reading_a_chunk() {
+    let dir = tmp_dir("items");
+    let shape = FrameShape::small();
+    let info = write_shard(&dir, 4, (100, 130), &[100, 101, 105, 120, 129], &[102, 103], &shape);
+    let r = ShardReader::open(&info.path).unwrap();
+    assert!(r.has_items_index());
+    let before = r.stats();
+    let got = r.goal_modalities().unwrap();
+    assert_eq!(r.stats().chunks_decompressed, before.chunks_decompressed, "the index needs no chunk");
+    let want = scanned_modalities(&r);
+    assert_eq!(got, want);
+    // The test frames mix object goals (text, box, wp) and free-space goals (wp only).
+    assert!(got.iter().flat_map(|f| &f.masks).any(|&m| m == 7) && got.iter().flat_map(|f| &f.masks).any(|&m| m == 4));
+    let f = &got[0];
+    let mods: Vec<_> = (0..f.masks.len()).map(|k| f.modalities(k).collect::<Vec<_>>()).collect();
+    let rec = r.read_frame(f.frame_id).unwrap().unwrap();
+    assert_eq!(mods, rec.goals.iter().map(|g| g.modalities()).collect::<Vec<_>>());
+    r.verify().unwrap();
+    // The bench over the directory gives the same, in frame order.
+    assert_eq!(Bench::open(&dir).unwrap().goal_modalities().unwrap(), want);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn shards_without_the_items_index_are_scanned() {
+    let dir = tmp_dir("items-old");
+    let shape = FrameShape::small();
+    let mut w = ShardWriter::create(&dir, meta(0, 0, 6)).unwrap();
+    w.omit_items_index();
+    for id in [0u64, 2, 3, 5] {
+        w.write_frame(&frame(id, &shape)).unwrap();
+    }
+    let info = w.finish().unwrap();
+    let r = ShardReader::open(&info.path).unwrap();
+    assert!(!r.has_items_index());
+    assert_eq!(r.goal_modalities().unwrap(), scanned_modalities(&r));
+    assert!(r.stats().chunks_decompressed > 0);
+    r.verify().unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn reading_without_grids_gives_the_rest_of_the_frame() {
+    let dir = tmp_dir("nogrids");
+    let shape = FrameShape::small();
+    let info = write_shard(&dir, 0, (0, 4), &[0, 1, 3], &[2], &shape);
+    let r = ShardReader::open(&info.path).unwrap();
+    for id in [0u64, 1, 3] {
+        let full = r.read_frame(id).unwrap().unwrap();
+        let mut part = r.read_frame_parts(id, false).unwrap().unwrap();
+        assert!(part.esdf.data.is_empty() && part.classes.data.is_empty());
+        assert_eq!((part.esdf.spec, part.classes.spec), (full.esdf.spec, full.classes.spec));
+        part.esdf.data = full.esdf.data.clone();
+        part.classes.data = full.classes.data.clone();
+        assert_eq!(part, full, "frame {id}");
+    }
+    assert!(r.read_frame_parts(2, false).unwrap().is_none());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn goal_indices_must_increase_and_may_have_gaps() {
+    let dir = tmp_dir("goal-order");
+    let shape = FrameShape::small();
+    let mut f = frame(0, &shape);
+    assert!(f.goals.len() >= 2);
+    f.goals.swap(0, 1);
+    f.trajectories.swap(0, 1);
+    let mut w = ShardWriter::create(&dir, meta(0, 0, 2)).unwrap();
+    let e = w.write_frame(&f).unwrap_err().to_string();
+    assert!(e.contains("must increase"), "{e}");
+    // Gaps (dropped detections) are kept, in the record and in the items index.
+    let mut g = frame(1, &shape);
+    for (k, (goal, t)) in g.goals.iter_mut().zip(g.trajectories.iter_mut()).enumerate() {
+        goal.index = 2 * k as u32 + 1;
+        t.goal_index = goal.index;
+    }
+    w.write_frame(&g).unwrap();
+    let info = w.finish().unwrap();
+    let r = ShardReader::open(&info.path).unwrap();
+    let got = r.goal_modalities().unwrap();
+    assert_eq!(got, scanned_modalities(&r));
+    assert_eq!(got[0].indices, (0..g.goals.len() as u32).map(|k| 2 * k + 1).collect::<Vec<_>>());
+    r.verify().unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}
