@@ -33,6 +33,9 @@ pub struct PyPendingTuples {
     handle: std::sync::Mutex<Option<std::thread::JoinHandle<BuildResult>>>,
 }
 
+/// `items()`'s arrays: frame ids, goal indices, modality ids.
+type ItemArrays<'py> = (Bound<'py, PyArray1<u64>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<u8>>);
+
 #[pymethods]
 impl PyPendingTuples {
     /// Waits (without the GIL) for the frames and returns their dicts, as `frame_tuples`; raises the error
@@ -160,7 +163,7 @@ impl PyBench {
         &self,
         py: Python<'py>,
         modalities: Vec<String>,
-    ) -> PyResult<(Bound<'py, PyArray1<u64>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<u8>>)> {
+    ) -> PyResult<ItemArrays<'py>> {
         let wanted: Vec<ModalityRecord> = modalities.iter().map(|s| parse_modality(s)).collect::<PyResult<_>>()?;
         let bench = &self.inner;
         let (f, g, m) = py

@@ -23,6 +23,7 @@ mod bench;
 mod convert;
 mod errors;
 mod kernels;
+mod planar;
 pub mod tuples;
 
 pub use errors::VegaError;

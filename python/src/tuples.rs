@@ -3,7 +3,8 @@
 //! `vega_bench.torch.VegaDataset` indexes these per item (views) or gathers them per batch.
 //!
 //! Frames are read, decoded, resized and converted in parallel on scoped threads (one `ImageDecoder`
-//! each), taking frames in input order; the shard readers cache decompressed chunks within a byte budget
+//! each, from a process-wide pool, so its image buffers are reused across calls), taking frames in input
+//! order; the shard readers cache decompressed chunks within a byte budget
 //! ([`ChunkBudget`]) and decompress a chunk once when several threads want it.
 
 use fast_image_resize as fir;
@@ -37,30 +38,14 @@ pub fn modality_id(m: ModalityRecord) -> u8 {
     }
 }
 
-/// Interleaved RGB (H×W×3) → planar (3×H×W). Blocks of 32 pixels with fixed bounds, which the compiler
-/// turns into byte shuffles (about 4× fewer instructions than a pixel-by-pixel zip).
+/// Interleaved RGB (H×W×3) → planar (3×H×W), SIMD where the CPU has it ([`crate::planar`]). Pixels
+/// `px` does not hold stay zero.
 pub fn to_planar(px: &[u8], n_pixels: usize) -> Vec<u8> {
-    const BLOCK: usize = 32;
     let mut out = vec![0u8; 3 * n_pixels];
-    let px = &px[..(3 * n_pixels).min(px.len())];
+    let n = n_pixels.min(px.len() / 3);
     let (r, rest) = out.split_at_mut(n_pixels);
     let (g, b) = rest.split_at_mut(n_pixels);
-    let mut src = px.chunks_exact(3 * BLOCK);
-    let (mut rc, mut gc, mut bc) = (r.chunks_exact_mut(BLOCK), g.chunks_exact_mut(BLOCK), b.chunks_exact_mut(BLOCK));
-    for (((p, r), g), b) in src.by_ref().zip(rc.by_ref()).zip(gc.by_ref()).zip(bc.by_ref()) {
-        let p: &[u8; 3 * BLOCK] = p.try_into().unwrap_or(&[0; 3 * BLOCK]);
-        for i in 0..BLOCK {
-            r[i] = p[3 * i];
-            g[i] = p[3 * i + 1];
-            b[i] = p[3 * i + 2];
-        }
-    }
-    let tail = src.remainder().chunks_exact(3);
-    for (((p, r), g), b) in tail.zip(rc.into_remainder()).zip(gc.into_remainder()).zip(bc.into_remainder()) {
-        *r = p[0];
-        *g = p[1];
-        *b = p[2];
-    }
+    crate::planar::split(px, &mut r[..n], &mut g[..n], &mut b[..n]);
     out
 }
 
@@ -76,20 +61,55 @@ pub fn resize_rgb(
     if (w, h) == (nw, nh) {
         return Ok(px);
     }
-    let src = fir::images::Image::from_vec_u8(w, h, px, fir::PixelType::U8x3).map_err(|e| format!("image buffer: {e}"))?;
-    let mut dst = fir::images::Image::new(nw, nh, fir::PixelType::U8x3);
-    let opts = fir::ResizeOptions::new().resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Bilinear));
-    resizer.resize(&src, &mut dst, &opts).map_err(|e| format!("resize to {nw}x{nh}: {e}"))?;
-    Ok(dst.into_vec())
+    let mut out = vec![0u8; nw as usize * nh as usize * 3];
+    resize_into(resizer, &px, (w, h), &mut out, (nw, nh))?;
+    Ok(out)
 }
 
-/// Per-thread image state: the resizer's scratch.
+/// [`resize_rgb`] from and into borrowed buffers (`dst` must hold `nw`×`nh`×3 bytes).
+pub fn resize_into(
+    resizer: &mut fir::Resizer,
+    src: &[u8],
+    (w, h): (u32, u32),
+    dst: &mut [u8],
+    (nw, nh): (u32, u32),
+) -> Result<(), String> {
+    let src = fir::images::ImageRef::new(w, h, src, fir::PixelType::U8x3).map_err(|e| format!("image buffer: {e}"))?;
+    let mut dst =
+        fir::images::Image::from_slice_u8(nw, nh, dst, fir::PixelType::U8x3).map_err(|e| format!("output buffer: {e}"))?;
+    let opts = fir::ResizeOptions::new().resize_alg(fir::ResizeAlg::Convolution(fir::FilterType::Bilinear));
+    resizer.resize(&src, &mut dst, &opts).map_err(|e| format!("resize to {nw}x{nh}: {e}"))
+}
+
+/// Per-thread image state: the resizer's scratch and the interleaved images of the last frame, reused
+/// frame after frame (a fresh 1 MB buffer per frame cost its page faults every time: about a tenth of
+/// a frame's build).
 #[derive(Default)]
 pub struct ImageDecoder {
     pub resizer: fir::Resizer,
+    /// The last frame decoded, interleaved, at the stored size.
+    full: Vec<u8>,
+    /// The last frame resized, interleaved.
+    resized: Vec<u8>,
 }
 
+/// Decoders (with their buffers) kept between calls of [`build_many`], whose threads live for one call.
+static DECODERS: std::sync::Mutex<Vec<ImageDecoder>> = std::sync::Mutex::new(Vec::new());
+
 impl ImageDecoder {
+    /// A decoder from the process's pool (or a new one); [`Self::release`] returns it.
+    pub fn pooled() -> ImageDecoder {
+        DECODERS.lock().unwrap_or_else(|p| p.into_inner()).pop().unwrap_or_default()
+    }
+
+    /// Returns a decoder to the pool (which keeps at most 8).
+    pub fn release(self) {
+        let mut pool = DECODERS.lock().unwrap_or_else(|p| p.into_inner());
+        if pool.len() < 8 {
+            pool.push(self);
+        }
+    }
+
     /// The frame's JPEG decoded to `(pixels H×W×3, height, width)` at full resolution (zune-jpeg through
     /// `image`), resized to `size = (height, width)` when given.
     pub fn decode(&mut self, record: &FrameRecord, size: Option<(u32, u32)>) -> Result<(Vec<u8>, usize, usize), ShardError> {
@@ -98,6 +118,28 @@ impl ImageDecoder {
         let out = resize_rgb(&mut self.resizer, record.decode_rgb()?, (w, h), (nw, nh))
             .map_err(|why| ShardError::Image { frame_id: record.frame_id, why })?;
         Ok((out, nh as usize, nw as usize))
+    }
+
+    /// [`Self::decode`], planar (3×H×W): the same pixels, decoded and resized in this decoder's buffers,
+    /// the planar image the one allocation.
+    pub fn decode_planar(
+        &mut self,
+        record: &FrameRecord,
+        size: Option<(u32, u32)>,
+    ) -> Result<(Vec<u8>, usize, usize), ShardError> {
+        let (w, h) = (record.width, record.height);
+        let (nh, nw) = size.unwrap_or((h, w));
+        record.decode_rgb_into(&mut self.full)?;
+        let px: &[u8] = if (nw, nh) == (w, h) {
+            &self.full
+        } else {
+            self.resized.resize(nw as usize * nh as usize * 3, 0);
+            resize_into(&mut self.resizer, &self.full, (w, h), &mut self.resized, (nw, nh))
+                .map_err(|why| ShardError::Image { frame_id: record.frame_id, why })?;
+            &self.resized
+        };
+        let (nh, nw) = (nh as usize, nw as usize);
+        Ok((to_planar(px, nh * nw), nh, nw))
     }
 }
 
@@ -143,8 +185,7 @@ pub struct FrameTuples {
 /// Builds the tuples of one frame (the image included): the GIL-free work of one frame.
 pub fn frame_tuples(dec: &mut ImageDecoder, record: FrameRecord, spec: &TupleSpec) -> Result<FrameTuples, ShardError> {
     let image = if spec.image {
-        let (px, h, w) = dec.decode(&record, spec.image_size)?;
-        Some((to_planar(&px, h * w), h, w))
+        Some(dec.decode_planar(&record, spec.image_size)?)
     } else {
         None
     };
@@ -308,18 +349,21 @@ pub fn build_many(
     };
     let threads = threads.clamp(1, frame_ids.len().max(1));
     let results: Vec<Built> = if threads == 1 {
-        let mut dec = ImageDecoder::default();
-        frame_ids.iter().map(|&id| one(&mut dec, id)).collect()
+        let mut dec = ImageDecoder::pooled();
+        let r = frame_ids.iter().map(|&id| one(&mut dec, id)).collect();
+        dec.release();
+        r
     } else {
         let next = std::sync::atomic::AtomicUsize::new(0);
         let work = || {
-            let mut dec = ImageDecoder::default();
+            let mut dec = ImageDecoder::pooled();
             let mut done = Vec::new();
             loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some(&id) = frame_ids.get(i) else { break };
                 done.push((i, one(&mut dec, id)));
             }
+            dec.release();
             done
         };
         // `threads - 1` helpers; the calling thread is the last worker.

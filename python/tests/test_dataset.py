@@ -252,6 +252,9 @@ def test_images_match_pillow(shard_dir: Path) -> None:
             ref = torch.from_numpy(np.array(img)).permute(2, 0, 1).int()
             ours = ds.frame_tuples(fid)["image"]
             assert ours.shape == ref.shape and ours.dtype == torch.uint8
+            # The dataset's path (decoded into reused buffers, SIMD planar) gives exactly Bench.frame's pixels.
+            same = torch.from_numpy(bench.frame(fid, image_size=size, grids=False).rgb).permute(2, 0, 1)
+            assert torch.equal(ours, same), (size, fid)
             d = (ours.int() - ref).abs()
             assert d.float().mean() < 1.0 and d.max() <= 8, (size, float(d.float().mean()), int(d.max()))
 

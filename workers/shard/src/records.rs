@@ -27,7 +27,8 @@ pub struct FrameRecord {
     pub counts: CellCounts,
     pub classes: ClassGrid,
     pub esdf: Esdf,
-    /// Goals, indices `0..n` in order (object goals first, then free-space samples).
+    /// Goals in ascending index order (object goals first, then free-space samples; an index is missing
+    /// where the goal stage dropped a detection, see `dropped`).
     pub goals: Vec<GoalRecord>,
     /// One trajectory per goal, same order and length as `goals`.
     pub trajectories: Vec<TrajectoryRecord>,
@@ -39,6 +40,13 @@ impl FrameRecord {
     /// Decodes [`Self::rgb_jpeg`] to H×W×3 row-major RGB8, checking that its size is `width × height`.
     pub fn decode_rgb(&self) -> Result<Vec<u8>, ShardError> {
         decode_jpeg(&self.rgb_jpeg, self.width, self.height)
+            .map_err(|why| ShardError::Image { frame_id: self.frame_id, why })
+    }
+
+    /// [`Self::decode_rgb`] into `out` (resized to H×W×3; its allocation is reused, so a reader that
+    /// decodes frame after frame into one buffer allocates, and faults in, its pages once).
+    pub fn decode_rgb_into(&self, out: &mut Vec<u8>) -> Result<(), ShardError> {
+        decode_jpeg_into(&self.rgb_jpeg, self.width, self.height, out)
             .map_err(|why| ShardError::Image { frame_id: self.frame_id, why })
     }
 
@@ -216,9 +224,26 @@ pub fn encode_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<V
 
 /// Decodes a JPEG to RGB8 and checks its size.
 pub(crate) fn decode_jpeg(jpeg: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
-    let img = image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg).map_err(|e| e.to_string())?;
-    if img.width() != width || img.height() != height {
-        return Err(format!("JPEG is {}×{}, the frame says {width}×{height}", img.width(), img.height()));
+    let mut out = Vec::new();
+    decode_jpeg_into(jpeg, width, height, &mut out)?;
+    Ok(out)
+}
+
+/// [`decode_jpeg`] into `out`: an RGB JPEG (what the writer stores) is decoded in place, any other
+/// colour type (a grayscale JPEG from elsewhere) through `image`'s conversion to RGB8.
+pub(crate) fn decode_jpeg_into(jpeg: &[u8], width: u32, height: u32, out: &mut Vec<u8>) -> Result<(), String> {
+    use image::ImageDecoder as _;
+    let dec = image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(jpeg)).map_err(|e| e.to_string())?;
+    let (w, h) = dec.dimensions();
+    if (w, h) != (width, height) {
+        return Err(format!("JPEG is {w}×{h}, the frame says {width}×{height}"));
     }
-    Ok(img.into_rgb8().into_raw())
+    if dec.color_type() == image::ColorType::Rgb8 {
+        let n = usize::try_from(dec.total_bytes()).map_err(|_| format!("a {w}×{h} image does not fit in memory"))?;
+        out.resize(n, 0);
+        dec.read_image(out).map_err(|e| e.to_string())
+    } else {
+        *out = image::DynamicImage::from_decoder(dec).map_err(|e| e.to_string())?.into_rgb8().into_raw();
+        Ok(())
+    }
 }

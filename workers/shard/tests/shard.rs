@@ -477,3 +477,33 @@ fn goal_indices_must_increase_and_may_have_gaps() {
     r.verify().unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn decoding_into_a_reused_buffer_gives_the_same_pixels() {
+    let small = frame(3, &FrameShape::small());
+    let big = frame(4, &FrameShape::paper());
+    // A buffer used before for a larger and for a smaller image: the result is exactly `decode_rgb`'s.
+    let mut buf = vec![9u8; 10];
+    for f in [&small, &big, &small] {
+        f.decode_rgb_into(&mut buf).unwrap();
+        assert_eq!(buf, f.decode_rgb().unwrap(), "frame {}", f.frame_id);
+    }
+    // A grayscale JPEG (as a frame from another writer may hold) becomes RGB with equal channels.
+    let (w, h) = (24u32, 16u32);
+    let gray: Vec<u8> = (0..w * h).map(|i| (i * 5 % 256) as u8).collect();
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+        .encode(&gray, w, h, image::ExtendedColorType::L8)
+        .unwrap();
+    let mut g = FrameRecord { rgb_jpeg: jpeg, width: w, height: h, ..small.clone() };
+    g.decode_rgb_into(&mut buf).unwrap();
+    assert_eq!(buf.len(), (w * h * 3) as usize);
+    assert!(buf.chunks_exact(3).all(|p| p[0] == p[1] && p[1] == p[2]));
+    assert_eq!(buf, g.decode_rgb().unwrap());
+    // The frame's stated size is checked; a corrupt JPEG is an error naming the frame.
+    g.width = 25;
+    let e = g.decode_rgb_into(&mut buf).unwrap_err().to_string();
+    assert!(e.contains("JPEG is 24×16, the frame says 25×16") && e.starts_with("frame 3:"), "{e}");
+    g.rgb_jpeg.truncate(20);
+    assert!(matches!(g.decode_rgb_into(&mut buf), Err(ShardError::Image { frame_id: 3, .. })));
+}
