@@ -14,11 +14,12 @@ implementations by about one).
 Measured per configuration (medians of `--repeats` passes, each from opening the files):
   stock items        the baseline generator, item by item
   stock batches      the baseline's items in batches of 32 through `vega_bench.torch.collate`
-  ours items         `ds[i]` for every item, in order
-  ours batches       DataLoader(batch_size=32, collate_fn=collate), in-process, in order (each batch's
-                     frames read and decoded together, in parallel on Rust threads)
-  ours batches bg    the same with VegaDataset(background=True): the next frames decoded on background Rust
-                     threads while Python collates the current batch
+  ours items         `ds[i]` for every item, in order (the default read-ahead pipeline: Rust worker threads
+                     build the next frames while Python consumes the current ones)
+  ours items sync    the same with VegaDataset(background=False): the next `read_ahead` frames decoded in
+                     the same call as the one asked for (what DataLoader workers do)
+  ours batches       DataLoader(batch_size=32, collate_fn=collate), in-process, in order
+  ours batches sync  the same with VegaDataset(background=False)
   ours grouped       DataLoader with FrameGroupedSampler (frames shuffled, each frame's items together)
   ours grouped unique  the same with `collate(unique_images=True)`: each frame's image once per batch
   ours grouped chunks  FrameGroupedSampler(block_frames=ds.frames_per_chunk): runs of frames that share a
@@ -27,7 +28,7 @@ Measured per configuration (medians of `--repeats` passes, each from opening the
   ours N workers     `ours batches` with N DataLoader worker processes (`--workers N`, wall clock only)
 Frames/s and items (tuples)/s are given by wall clock and by process CPU time (all threads of the process).
 On a shared machine the CPU-time numbers are the steadier ones for in-process readers; the wall-clock
-ones are what parallel decoding (Rust threads, background read-ahead, workers) improves, and what the goal is about
+ones are what parallel decoding (Rust threads, the read-ahead pipeline, workers) improves, and what the goal is about
 (frames/s on the machine): the stock reader runs on one core, VegaDataset on all of them.
 
     python python/bench/dataset_throughput.py out/ --repeats 5 --workers 2
@@ -200,11 +201,13 @@ def main() -> None:
         def stock_batches() -> int:
             return sum(collate(b)["modality"].shape[0] for b in batched(stock_items(files, image_size, stride), bs))
 
-        def ours_items() -> int:
-            d = ds()
-            for i in range(len(d)):
-                d[i]
-            return len(d)
+        def ours_items(**kw: Any) -> Callable[[], int]:
+            def run() -> int:
+                d = ds(**kw)
+                for i in range(len(d)):
+                    d[i]
+                return len(d)
+            return run
 
         def stock_unique() -> int:
             return sum(collate(b, unique_images=True)["modality"].shape[0]
@@ -215,9 +218,10 @@ def main() -> None:
             ("stock items", stock, "stock items", True),
             ("stock batches", stock_batches, "stock batches", True),
             ("stock batches unique", stock_unique, "stock batches unique", True),
-            ("ours items", ours_items, "stock items", True),
+            ("ours items", ours_items(), "stock items", True),
+            ("ours items sync", ours_items(background=False), "stock items", True),
             ("ours batches", loader_pass(), "stock batches", True),
-            ("ours batches bg", loader_pass({"background": True}), "stock batches", True),
+            ("ours batches sync", loader_pass({"background": False}), "stock batches", True),
             ("ours grouped", lambda: _grouped(ds, bs, False), "stock batches", True),
             ("ours grouped unique", lambda: _grouped(ds, bs, True), "stock batches unique", True),
             ("ours grouped chunks", lambda: _grouped(ds, bs, False, chunks=True), "stock batches", True),

@@ -12,6 +12,7 @@ use vega_shard::{Bench, ModalityRecord, Prediction, StraightParams};
 
 use crate::convert::{DecodedFrame, ImageMode, frame_dict};
 use crate::errors::{shard_err, value_err};
+use crate::pipeline::Pipeline;
 use crate::tuples::{ChunkBudget, FrameTuples, ImageDecoder, TupleSpec, build_many, check_image_size, modality_id, to_planar, tuples_dict};
 
 /// An open VEGA-Bench (the Rust `vega_shard::Bench`): one shard file or every `shard-*.mcap` of a
@@ -23,40 +24,69 @@ pub struct PyBench {
     budget: Arc<ChunkBudget>,
 }
 
-type BuildResult = Result<Vec<Option<FrameTuples>>, (u64, vega_shard::ShardError)>;
-
-/// Tuples being built on a background thread (`_Bench.frame_tuples(..., background=True)`); `wait()`
-/// gives what `frame_tuples` would have. Not picklable.
-#[pyclass(frozen, name = "_PendingTuples", module = "vega_bench._vega_bench")]
-pub struct PyPendingTuples {
-    bench: Arc<Bench>,
-    handle: std::sync::Mutex<Option<std::thread::JoinHandle<BuildResult>>>,
-}
-
 /// `items()`'s arrays: frame ids, goal indices, modality ids.
 type ItemArrays<'py> = (Bound<'py, PyArray1<u64>>, Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<u8>>);
 
+/// A read-ahead pipeline over a bench (`_Bench.pipeline(...)`, see `crate::pipeline`): worker threads
+/// building the tuples of the frames scheduled next while Python consumes the current ones. Not
+/// picklable; a forked child must make its own.
+#[pyclass(frozen, weakref, name = "_Pipeline", module = "vega_bench._vega_bench")]
+pub struct PyPipeline {
+    bench: Arc<Bench>,
+    inner: Pipeline,
+    /// Threads a caller-built batch (frames no worker had started) is decoded on.
+    threads: usize,
+}
+
 #[pymethods]
-impl PyPendingTuples {
-    /// Waits (without the GIL) for the frames and returns their dicts, as `frame_tuples`; raises the error
-    /// of the first failing frame. A second call raises `RuntimeError`.
-    fn wait<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
-        let handle = self.handle.lock().unwrap_or_else(|p| p.into_inner()).take();
-        let Some(handle) = handle else {
-            return Err(pyo3::exceptions::PyRuntimeError::new_err("these tuples were already collected"));
-        };
-        let built = py.detach(|| {
-            handle.join().unwrap_or_else(|_| {
-                Err((0, vega_shard::ShardError::Image { frame_id: 0, why: "the decoding thread panicked".into() }))
-            })
-        });
-        let ctx = |id: u64| self.bench.shard_of(id).map_or(self.bench.path(), |s| s.path()).to_path_buf();
-        tuples_list(py, built.map_err(|(id, e)| shard_err(py, e, Some(&ctx(id))))?)
+impl PyPipeline {
+    /// The frames expected next, in order (replaces the previous plan; built frames not listed are
+    /// dropped).
+    fn schedule(&self, frame_ids: Vec<u64>) {
+        self.inner.schedule(&frame_ids);
     }
 
-    /// Whether the background build has finished (`wait()` would not block).
-    fn done(&self) -> bool {
-        self.handle.lock().unwrap_or_else(|p| p.into_inner()).as_ref().is_none_or(|h| h.is_finished())
+    /// The tuples of `frame_ids` as `_Bench.frame_tuples` gives them (a list of dicts, `None` for a frame
+    /// the bench does not hold), waiting without the GIL for frames being built and building the others;
+    /// raises the error of the first failing frame.
+    fn take<'py>(&self, py: Python<'py>, frame_ids: Vec<u64>) -> PyResult<Bound<'py, PyList>> {
+        let built = py.detach(|| self.inner.take_many(&frame_ids, self.threads));
+        let mut ok = Vec::with_capacity(built.len());
+        for (b, &id) in built.into_iter().zip(&frame_ids) {
+            let ctx = self.bench.shard_of(id).map_or(self.bench.path(), |s| s.path()).to_path_buf();
+            ok.push(b.map_err(|e| shard_err(py, e, Some(&ctx)))?);
+        }
+        tuples_list(py, ok)
+    }
+
+    /// Waits (without the GIL) until no worker is building, and keeps them from starting frames until
+    /// `resume()` (called before a fork).
+    fn pause(&self, py: Python<'_>) {
+        py.detach(|| self.inner.pause());
+    }
+
+    fn resume(&self) {
+        self.inner.resume();
+    }
+
+    /// Worker threads.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.inner.threads()
+    }
+
+    /// Counters: `built_ahead`, `taken_ready`, `waited`, `built_by_caller`, `discarded`, and `ready` (built,
+    /// not taken yet).
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self.inner.stats();
+        let d = PyDict::new(py);
+        d.set_item("built_ahead", s.built_ahead)?;
+        d.set_item("taken_ready", s.taken_ready)?;
+        d.set_item("waited", s.waited)?;
+        d.set_item("built_by_caller", s.built_by_caller)?;
+        d.set_item("discarded", s.discarded)?;
+        d.set_item("ready", s.ready)?;
+        Ok(d)
     }
 }
 
@@ -194,10 +224,9 @@ impl PyBench {
     /// (zeros unless a wp item), `goal_position` (K, 2), `trajectory` (K, T, 2) float32 (every
     /// `traj_stride`-th path point, padded to the longest with the last point), `trajectory_len` (K,)
     /// int64, `esdf` ((nx, ny) float32 or `None`), and `frame_id`, `width`, `height` (stored size).
-    /// Frames are read and decoded on up to `threads` threads, all without the GIL.
-    /// `background = true` returns at once a `_PendingTuples` whose `wait()` gives the list: the frames
-    /// are read and decoded on a background thread (and its helpers) meanwhile.
-    #[pyo3(signature = (frame_ids, modalities, image_size = None, traj_stride = 1, esdf = false, threads = 1, image = true, background = false))]
+    /// Frames are read and decoded on up to `threads` threads, all without the GIL (`pipeline()` builds
+    /// them ahead of use on worker threads).
+    #[pyo3(signature = (frame_ids, modalities, image_size = None, traj_stride = 1, esdf = false, threads = 1, image = true))]
     #[allow(clippy::too_many_arguments)]
     fn frame_tuples<'py>(
         &self,
@@ -209,23 +238,35 @@ impl PyBench {
         esdf: bool,
         threads: usize,
         image: bool,
-        background: bool,
-    ) -> PyResult<Bound<'py, PyAny>> {
+    ) -> PyResult<Bound<'py, PyList>> {
         let spec = tuple_spec(&modalities, image_size, traj_stride, esdf, image)?;
-        if background {
-            let (bench, budget) = (self.inner.clone(), self.budget.clone());
-            let handle = std::thread::Builder::new()
-                .name("vega-tuples".into())
-                .spawn(move || build_many(&bench, &budget, &frame_ids, &spec, threads))
-                .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(format!("cannot start a decoding thread: {e}")))?;
-            let pending = PyPendingTuples { bench: self.inner.clone(), handle: std::sync::Mutex::new(Some(handle)) };
-            return Ok(Bound::new(py, pending)?.into_any());
-        }
         let bench = &self.inner;
         let built = py
             .detach(|| build_many(bench, &self.budget, &frame_ids, &spec, threads))
             .map_err(|(id, e)| shard_err(py, e, Some(self.context(id))))?;
-        Ok(tuples_list(py, built)?.into_any())
+        tuples_list(py, built)
+    }
+
+    /// A read-ahead pipeline building `frame_tuples(ids, modalities, image_size, traj_stride, esdf)` of
+    /// the frames it is told come next on `threads` worker threads, at most `window` frames ahead; frames
+    /// asked for that no worker started are built by the caller on `threads` threads.
+    #[pyo3(signature = (modalities, image_size = None, traj_stride = 1, esdf = false, threads = 2, window = 8))]
+    fn pipeline(
+        &self,
+        modalities: Vec<String>,
+        image_size: Option<(u32, u32)>,
+        traj_stride: usize,
+        esdf: bool,
+        threads: usize,
+        window: usize,
+    ) -> PyResult<PyPipeline> {
+        let spec = tuple_spec(&modalities, image_size, traj_stride, esdf, true)?;
+        if threads == 0 || window == 0 {
+            return Err(value_err(format!("threads and window must be >= 1, got {threads} and {window}")));
+        }
+        let inner = Pipeline::new(self.inner.clone(), self.budget.clone(), spec, threads, window)
+            .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(format!("cannot start a decoding thread: {e}")))?;
+        Ok(PyPipeline { bench: self.inner.clone(), inner, threads })
     }
 
     /// The byte budget of decompressed chunks `frame_tuples` keeps across the bench's shards (default

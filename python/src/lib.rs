@@ -23,10 +23,16 @@ mod bench;
 mod convert;
 mod errors;
 mod kernels;
+mod pipeline;
 mod planar;
 pub mod tuples;
 
 pub use errors::VegaError;
+
+/// Rust allocations of the extension (the frames' buffers, handed to numpy and freed by Rust when the
+/// arrays go) come from mimalloc, which reuses them; see `Cargo.toml`.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// The extension module `vega_bench._vega_bench`.
 #[pymodule]
@@ -36,7 +42,7 @@ fn _vega_bench(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("FORMAT_VERSION", vega_shard::FORMAT_VERSION)?;
     m.add_class::<bench::PyBench>()?;
-    m.add_class::<bench::PyPendingTuples>()?;
+    m.add_class::<bench::PyPipeline>()?;
     m.add_function(wrap_pyfunction!(bench::evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(bench::evaluate_jsonl, m)?)?;
     m.add_function(wrap_pyfunction!(bench::read_predictions_jsonl, m)?)?;

@@ -84,6 +84,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::needless_range_loop)] // the indices are the definition being checked
     fn masks_pick_each_channel_byte_from_the_right_register() {
         for c in 0..3 {
             for i in 0..16 {

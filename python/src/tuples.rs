@@ -159,6 +159,7 @@ pub struct TupleSpec {
 }
 
 /// Every item of one frame, stacked; K items, trajectories padded to the longest with their last point.
+#[derive(Clone, Debug)]
 pub struct FrameTuples {
     pub frame_id: u64,
     pub width: u32,
@@ -306,13 +307,36 @@ impl ChunkBudget {
     /// [`Self::read_frame`]; `grids = false` leaves the ESDF and class grids out (empty `data`).
     pub fn read_frame_parts(&self, bench: &Bench, frame_id: u64, grids: bool) -> Result<Option<FrameRecord>, ShardError> {
         let Some(reader) = bench.shard_of(frame_id) else { return Ok(None) };
+        self.apply(reader);
+        let rec = reader.read_frame_parts(frame_id, grids)?;
+        self.note_use(bench, reader);
+        Ok(rec)
+    }
+
+    /// Decompresses the chunks of frame `frame_id` ahead of its read, within the budget, without waiting
+    /// for a chunk another thread decompresses (`ShardReader::prefetch_frame`).
+    pub fn prefetch(&self, bench: &Bench, frame_id: u64, grids: bool) -> Result<(), ShardError> {
+        let Some(reader) = bench.shard_of(frame_id) else { return Ok(()) };
+        self.apply(reader);
+        reader.prefetch_frame(frame_id, grids)?;
+        self.note_use(bench, reader);
+        Ok(())
+    }
+
+    /// Gives `reader` the current budget.
+    fn apply(&self, reader: &vega_shard::ShardReader) {
         let budget = self.bytes();
         if reader.chunk_cache_bytes() != budget {
             reader.set_chunk_cache_bytes(budget);
         }
-        let rec = reader.read_frame_parts(frame_id, grids)?;
+    }
+
+    /// Marks `reader` the most recently read shard and drops the chunks of the least recently read ones
+    /// beyond the budget.
+    fn note_use(&self, bench: &Bench, reader: &vega_shard::ShardReader) {
+        let budget = self.bytes();
         let shards = bench.shards();
-        let Some(k) = shards.iter().position(|s| std::ptr::eq(s, reader)) else { return Ok(rec) };
+        let Some(k) = shards.iter().position(|s| std::ptr::eq(s, reader)) else { return };
         let mut recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
         if recent.first() != Some(&k) {
             recent.retain(|&j| j != k);
@@ -325,7 +349,20 @@ impl ChunkBudget {
                 shards[j].clear_cache();
             }
         }
-        Ok(rec)
+    }
+}
+
+/// Reads frame `frame_id` and builds its tuples (`None` when the bench does not hold it).
+pub fn build_one(
+    dec: &mut ImageDecoder,
+    bench: &Bench,
+    budget: &ChunkBudget,
+    frame_id: u64,
+    spec: &TupleSpec,
+) -> Result<Option<FrameTuples>, ShardError> {
+    match budget.read_frame_parts(bench, frame_id, spec.esdf)? {
+        None => Ok(None),
+        Some(rec) => frame_tuples(dec, rec, spec).map(Some),
     }
 }
 
@@ -340,53 +377,55 @@ pub fn build_many(
     spec: &TupleSpec,
     threads: usize,
 ) -> Result<Vec<Option<FrameTuples>>, (u64, ShardError)> {
+    build_each(bench, budget, frame_ids, spec, threads).into_iter().zip(frame_ids).map(|(r, &id)| r.map_err(|e| (id, e))).collect()
+}
+
+/// [`build_many`], every frame's own outcome.
+pub fn build_each(
+    bench: &Bench,
+    budget: &ChunkBudget,
+    frame_ids: &[u64],
+    spec: &TupleSpec,
+    threads: usize,
+) -> Vec<Result<Option<FrameTuples>, ShardError>> {
     type Built = Result<Option<FrameTuples>, ShardError>;
-    let one = |dec: &mut ImageDecoder, id: u64| -> Built {
-        match budget.read_frame_parts(bench, id, spec.esdf)? {
-            None => Ok(None),
-            Some(rec) => frame_tuples(dec, rec, spec).map(Some),
-        }
-    };
+    let one = |dec: &mut ImageDecoder, id: u64| -> Built { build_one(dec, bench, budget, id, spec) };
     let threads = threads.clamp(1, frame_ids.len().max(1));
-    let results: Vec<Built> = if threads == 1 {
+    if threads == 1 {
         let mut dec = ImageDecoder::pooled();
         let r = frame_ids.iter().map(|&id| one(&mut dec, id)).collect();
         dec.release();
-        r
-    } else {
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let work = || {
-            let mut dec = ImageDecoder::pooled();
-            let mut done = Vec::new();
-            loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some(&id) = frame_ids.get(i) else { break };
-                done.push((i, one(&mut dec, id)));
-            }
-            dec.release();
-            done
-        };
-        // `threads - 1` helpers; the calling thread is the last worker.
-        let parts: Vec<Vec<(usize, Built)>> = std::thread::scope(|s| {
-            let handles: Vec<_> = (1..threads).map(|_| s.spawn(work)).collect();
-            let mine = work();
-            handles.into_iter().map(|h| h.join().unwrap_or_default()).chain([mine]).collect()
-        });
-        let mut slots: Vec<Option<Built>> = (0..frame_ids.len()).map(|_| None).collect();
-        for (i, r) in parts.into_iter().flatten() {
-            slots[i] = Some(r);
+        return r;
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let work = || {
+        let mut dec = ImageDecoder::pooled();
+        let mut done = Vec::new();
+        loop {
+            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let Some(&id) = frame_ids.get(i) else { break };
+            done.push((i, one(&mut dec, id)));
         }
-        slots
-            .into_iter()
-            .enumerate()
-            .map(|(i, r)| {
-                r.unwrap_or_else(|| {
-                    Err(ShardError::Image { frame_id: frame_ids[i], why: "a decoding thread panicked".into() })
-                })
-            })
-            .collect()
+        dec.release();
+        done
     };
-    results.into_iter().zip(frame_ids).map(|(r, &id)| r.map_err(|e| (id, e))).collect()
+    // `threads - 1` helpers; the calling thread is the last worker.
+    let parts: Vec<Vec<(usize, Built)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (1..threads).map(|_| s.spawn(work)).collect();
+        let mine = work();
+        handles.into_iter().map(|h| h.join().unwrap_or_default()).chain([mine]).collect()
+    });
+    let mut slots: Vec<Option<Built>> = (0..frame_ids.len()).map(|_| None).collect();
+    for (i, r) in parts.into_iter().flatten() {
+        slots[i] = Some(r);
+    }
+    slots
+        .into_iter()
+        .enumerate()
+        .map(|(i, r)| {
+            r.unwrap_or_else(|| Err(ShardError::Image { frame_id: frame_ids[i], why: "a decoding thread panicked".into() }))
+        })
+        .collect()
 }
 
 /// The tuples of one frame as a dict of NumPy arrays (each takes over its `Vec`).

@@ -1,11 +1,12 @@
 """`vega_bench.torch.VegaDataset`: one item per (frame, goal, modality), correctly shaped tensors through a
-2-worker DataLoader, no Rust handle pickled; how it reads (the byte-budgeted chunk cache, the background
-read-ahead in order and along a `FrameGroupedSampler`, the native async build), every path giving exactly
+2-worker DataLoader, no Rust handle pickled; how it reads (the byte-budgeted chunk cache, the read-ahead
+pipeline in order and along a `FrameGroupedSampler`, forking while it builds), every path giving exactly
 the items of the plain synchronous one."""
 
 from __future__ import annotations
 
 import pickle
+import time
 from pathlib import Path
 from typing import Any, Dict
 
@@ -286,6 +287,12 @@ def test_dataset_errors_are_python_exceptions(shard_dir: Path, shard_files, tmp_
         for _ in DataLoader(ds, batch_size=len(ds), collate_fn=collate):
             pass
     assert str(p) in str(ei.value)
+    # Item by item, the damaged frames come from the read-ahead pipeline's workers: the same error.
+    with pytest.raises(vega_bench.VegaError) as ei:
+        ds = VegaDataset(p, read_ahead=3)
+        for i in range(len(ds)):
+            ds[i]
+    assert str(p) in str(ei.value) and "frame" in str(ei.value)
 
 
 def test_unique_images_batches(shard_dir: Path) -> None:
@@ -313,7 +320,7 @@ def test_unique_images_batches(shard_dir: Path) -> None:
     assert sum(b["image_index"].shape[0] for b in loader) == n
 
 
-# -- read paths: chunk cache, read-ahead, async build ------------------------------------------------
+# -- read paths: chunk cache, read-ahead, the background pipeline ------------------------------------------------
 
 class _Counting:
     """Stands in for a bench's native handle and counts the frames each build path decodes."""
@@ -380,65 +387,138 @@ def test_chunk_cache_survives_moving_between_shards(shard_dir: Path) -> None:
     assert ds._open()._native.read_stats()["chunks_decompressed"] <= n_chunks
 
 
-def test_read_ahead_in_order_decodes_in_the_background(chunked_dir: Path) -> None:
-    ref = VegaDataset(chunked_dir, read_ahead=0, decode_threads=1)
-    ds = VegaDataset(chunked_dir, read_ahead=2, decode_threads=2, background=True)
+def _handed_out(st: Dict[str, int]) -> int:
+    return st["taken_ready"] + st["waited"] + st["built_by_caller"]
+
+
+def test_read_ahead_in_order_builds_in_the_background(chunked_dir: Path) -> None:
+    ref = VegaDataset(chunked_dir, read_ahead=0, decode_threads=1, background=False)
+    ds = VegaDataset(chunked_dir, read_ahead=2, decode_threads=2)
     c = _counting(ds)
     for i in range(len(ds)):
         _assert_items_equal(ds[i], ref[i])
-    # The first frame is decoded when asked for; the next ones were started in the background.
-    assert c.async_frames >= ds.n_frames - 2 and c.sync_frames < ds.n_frames
-    assert c.sync_frames + c.async_frames <= ds.n_frames + 2
+    st = ds._pipeline.stats()
+    # Every frame came from the pipeline once (none from the synchronous path); the first was built when
+    # asked for, and the reference's decoding left the workers time to build most of the others ahead.
+    assert c.sync_frames == 0 and _handed_out(st) == ds.n_frames, st
+    assert st["built_by_caller"] >= 1 and st["taken_ready"] + st["waited"] >= ds.n_frames // 2, st
+    assert st["built_ahead"] == st["taken_ready"] + st["waited"] + st["discarded"] + st["ready"], st
 
 
 def test_read_ahead_follows_the_frame_grouped_sampler(chunked_dir: Path) -> None:
     opts = dict(image_size=(48, 64), traj_stride=5)
-    ref = VegaDataset(chunked_dir, read_ahead=0, **opts)
-    ds = VegaDataset(chunked_dir, read_ahead=2, background=True, **opts)
+    ref = VegaDataset(chunked_dir, read_ahead=0, background=False, **opts)
+    ds = VegaDataset(chunked_dir, read_ahead=2, **opts)
     c = _counting(ds)
     got = list(DataLoader(ds, batch_size=16, sampler=FrameGroupedSampler(ds, seed=4), collate_fn=collate))
     want = list(DataLoader(ref, batch_size=16, sampler=FrameGroupedSampler(ref, seed=4), collate_fn=collate))
     assert len(got) == len(want)
     for a, b in zip(got, want):
         _assert_batches_equal(a, b)
-    # The sampler announced its next frames: the second batch's new frame at least came from the
-    # read-ahead, and no frame was decoded twice on the synchronous path.
-    assert c.async_frames >= 1 and c.sync_frames < ds.n_frames
+    # The sampler announced its next frames: frames after the first came from the read-ahead, and each
+    # frame was handed out once.
+    st = ds._pipeline.stats()
+    assert c.sync_frames == 0 and _handed_out(st) == ds.n_frames, st
+    assert st["taken_ready"] + st["waited"] >= 1, st
 
 
-def test_no_background_decoding_by_default_or_inside_workers(chunked_dir: Path) -> None:
-    for kw in ({}, {"background": True, "read_ahead": 0}):
+def _collate_noting_the_pipeline(batch: Any) -> Dict[str, Any]:
+    """collate, plus whether the dataset (in a DataLoader worker) made a read-ahead pipeline."""
+    out = collate(batch)
+    info = torch.utils.data.get_worker_info()
+    out["pipeline"] = info is not None and info.dataset._pipeline is not None
+    return out
+
+
+def test_no_pipeline_without_background_or_read_ahead_or_inside_workers(chunked_dir: Path) -> None:
+    for kw in ({"background": False}, {"read_ahead": 0}):
         ds = VegaDataset(chunked_dir, **kw)
         c = _counting(ds)
         for i in range(len(ds)):
             ds[i]
-        assert c.async_frames == 0 and ds._pending is None, kw
+        assert ds._pipeline is None, kw
         assert c.sync_frames == ds.n_frames, kw  # the synchronous read-ahead decodes each frame once
-    loader = DataLoader(VegaDataset(chunked_dir, image_size=(24, 32), background=True), batch_size=32,
-                        num_workers=2, collate_fn=collate)
-    assert sum(b["modality"].shape[0] for b in loader) == len(ds)
+    batches = list(DataLoader(VegaDataset(chunked_dir, image_size=(24, 32)), batch_size=32, num_workers=2,
+                              collate_fn=_collate_noting_the_pipeline))
+    assert sum(b["modality"].shape[0] for b in batches) == len(ds)
+    assert not any(b["pipeline"] for b in batches)
 
 
-def test_async_build_matches_the_synchronous_one(shard_dir: Path) -> None:
+def test_forking_while_the_pipeline_builds(chunked_dir: Path) -> None:
+    """DataLoader workers forked while the parent's pipeline has frames in flight: the workers read on
+    their own (no lock inherited from a worker thread), and the parent's pipeline goes on afterwards."""
+    opts = dict(image_size=(24, 32))
+    ds = VegaDataset(chunked_dir, read_ahead=6, **opts)
+    ref = VegaDataset(chunked_dir, background=False, **opts)
+    for i in range(3):
+        ds[i]
+    assert ds._pipeline is not None
+    got = list(DataLoader(ds, batch_size=16, num_workers=2, collate_fn=_collate_noting_the_pipeline,
+                          multiprocessing_context="fork"))
+    want = list(DataLoader(ref, batch_size=16, collate_fn=collate))
+    assert len(got) == len(want) and not any(b.pop("pipeline") for b in got)
+    for a, b in zip(got, want):
+        _assert_batches_equal(a, b)
+    for i in range(len(ds)):
+        _assert_items_equal(ds[i], ref[i])
+
+
+def test_pipeline_matches_the_synchronous_build(shard_dir: Path) -> None:
     native = vega_bench.open(shard_dir)._native
-    ids = native.frame_ids()[::-1] + [10**9]
-    args = (["text", "wp"], (30, 40), 3, True, 2)
-    pending = native.frame_tuples(ids, *args, background=True)
-    got = pending.wait()
-    assert pending.done()
-    want = native.frame_tuples(ids, *args)
-    assert len(got) == len(want) == len(ids) and got[-1] is None and want[-1] is None
-    for a, b in zip(got[:-1], want[:-1]):
-        assert sorted(a) == sorted(b)
-        for k in a:
-            if isinstance(a[k], np.ndarray):
-                assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
-            else:
-                assert a[k] == b[k], k
-    with pytest.raises(RuntimeError, match="already collected"):
-        pending.wait()
+    ids = native.frame_ids()
+    missing = 10**9
+    args = (["text", "wp"], (30, 40), 3, True)
+    want = dict(zip(ids, native.frame_tuples(ids, *args, 2)))
+
+    def check(got_list: list, id_list: list) -> None:
+        assert len(got_list) == len(id_list)
+        for fid, a in zip(id_list, got_list):
+            if fid == missing:
+                assert a is None
+                continue
+            b = want[fid]
+            assert sorted(a) == sorted(b)
+            for k in a:
+                if isinstance(a[k], np.ndarray):
+                    assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), (fid, k)
+                else:
+                    assert a[k] == b[k], (fid, k)
+
+    pipe = native.pipeline(*args, threads=2, window=3)
+    assert pipe.threads == 2
+    order = ids[::-1]
+    pipe.schedule(order + [missing])
+    # The workers fill the window (3 frames) and stop there.
+    deadline = time.monotonic() + 60
+    while pipe.stats()["ready"] < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.05)
+    st = pipe.stats()
+    assert st["ready"] == st["built_ahead"] == 3, st
+    check(pipe.take(order[:2]), order[:2])
+    assert pipe.stats()["taken_ready"] == 2
+    check(pipe.take([missing]), [missing])
+    check(pipe.take(order[2:]), order[2:])
+    # Listed twice in one call, and frames nobody scheduled: built by the caller.
+    check(pipe.take([ids[0], ids[0], ids[-1]]), [ids[0], ids[0], ids[-1]])
+    st = pipe.stats()
+    assert st["built_by_caller"] >= 2 and st["ready"] == 0, st
+    assert st["taken_ready"] + st["waited"] + st["built_by_caller"] == len(ids) + 1 + 2, st
+    # A new plan drops what the old one built and nobody took.
+    pipe.schedule(ids)
+    pipe.schedule([])
+    # Paused (as before a fork), a scheduled frame is built by the caller rather than waited for.
+    pipe.pause()
+    pipe.schedule(ids)
+    check(pipe.take(ids[-1:]), ids[-1:])
+    pipe.resume()
+    check(pipe.take(ids), ids)
     with pytest.raises(ValueError, match="traj_stride"):
-        native.frame_tuples(ids, ["wp"], None, 0, background=True)
+        native.pipeline(["wp"], None, 0)
+    with pytest.raises(ValueError, match="window"):
+        native.pipeline(["wp"], window=0)
+    with pytest.raises(ValueError, match="modality"):
+        native.pipeline(["image"])
 
 
 def test_chunk_cache_option_is_checked(shard_dir: Path) -> None:

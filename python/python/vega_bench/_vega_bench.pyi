@@ -48,14 +48,25 @@ class _Bench:
         esdf: bool = False,
         threads: int = 1,
         image: bool = True,
-        background: bool = False,
-    ) -> Union[List[Optional[Dict[str, Any]]], _PendingTuples]:
+    ) -> List[Optional[Dict[str, Any]]]:
         """The training tuples of whole frames (one dict per id, ``None`` for a frame the bench lacks):
         ``image`` (3, H, W) uint8 and, for the frame's K items, ``goal_index``, ``modality`` (K,) int64,
         ``text`` (K strings), ``box`` (K, 4), ``waypoint``, ``goal_position`` (K, 2) float32,
         ``trajectory`` (K, T, 2) float32 (padded with the last point), ``trajectory_len`` (K,) int64,
         ``esdf``, ``frame_id``, ``width``, ``height``. Read and decoded on ``threads`` threads without the
-        GIL. ``background=True``: returns a :class:`_PendingTuples` at once (``wait()`` gives the list)."""
+        GIL."""
+        ...
+    def pipeline(
+        self,
+        modalities: List[str],
+        image_size: Optional[Tuple[int, int]] = None,
+        traj_stride: int = 1,
+        esdf: bool = False,
+        threads: int = 2,
+        window: int = 8,
+    ) -> _Pipeline:
+        """A read-ahead pipeline: ``threads`` worker threads build the ``frame_tuples`` of the frames
+        scheduled next, at most ``window`` ahead."""
         ...
     chunk_cache_bytes: int
     """Byte budget of decompressed MCAP chunks kept across the shards (default 64 MiB)."""
@@ -67,11 +78,24 @@ class _Bench:
     def verify(self) -> None: ...
     def baseline(self, kind: str, speed: float = 1.0, dt: float = 0.01, horizon: float = 5.0) -> List[_Prediction]: ...
 
-class _PendingTuples:
-    def wait(self) -> List[Optional[Dict[str, Any]]]:
-        """Blocks (without the GIL) until built; raises the first failing frame's error. Once only."""
+class _Pipeline:
+    """Worker threads building the tuples of the frames scheduled next (see ``_Bench.pipeline``)."""
+
+    threads: int
+    def schedule(self, frame_ids: List[int]) -> None:
+        """The frames expected next, in order (replaces the plan; built frames not listed are dropped)."""
         ...
-    def done(self) -> bool: ...
+    def take(self, frame_ids: List[int]) -> List[Optional[Dict[str, Any]]]:
+        """``frame_tuples(frame_ids)``: built ones at once, others waited for or built now (without the
+        GIL); raises the first failing frame's error."""
+        ...
+    def pause(self) -> None:
+        """Waits until no worker is building and keeps them idle until ``resume()`` (before a fork)."""
+        ...
+    def resume(self) -> None: ...
+    def stats(self) -> Dict[str, int]:
+        """``built_ahead``, ``taken_ready``, ``waited``, ``built_by_caller``, ``discarded``, ``ready``."""
+        ...
 
 def evaluate(
     bench: _Bench,

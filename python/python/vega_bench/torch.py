@@ -17,9 +17,10 @@ arrays — and a small per-process frame cache serves the frame's items as tenso
 batch is built in one go (``__getitems__``): its frames are read and decoded in parallel on Rust threads
 and the batch is gathered from them (``collate`` gathers it without per-item work). Decompressed MCAP
 chunks stay cached within ``chunk_cache_mb`` per process, across shards, so a shuffled epoch does not
-decompress a chunk per frame. ``background=True`` decodes the frames expected next (in order, or the
-next ones of a :class:`FrameGroupedSampler`) on background Rust threads while Python builds the current
-batch; it pays only on idle cores. Shuffle frames rather than
+decompress a chunk per frame. Outside DataLoader workers, a read-ahead pipeline of Rust worker threads
+(``background=True``, the default) builds the frames expected next (the next ones in order, or the next
+ones of a :class:`FrameGroupedSampler`) while Python consumes the current ones, and decompresses the
+next chunk before a thread needs it. Shuffle frames rather than
 items with :class:`FrameGroupedSampler` so that each JPEG is decoded once per epoch; with
 ``shuffle=True`` over items every item of a batch comes from another frame and costs a decode (and,
 from a cold compressed chunk, a chunk decompression). ``collate(batch, unique_images=True)`` stores each
@@ -36,6 +37,7 @@ from __future__ import annotations
 import collections
 import itertools
 import os
+import weakref
 from collections import OrderedDict
 from collections import abc as _abc
 from typing import Any, Callable, Dict, Iterator, List, Optional, Sequence, Tuple, Union
@@ -59,6 +61,25 @@ def _default_threads() -> int:
     except AttributeError:  # not on Linux
         cpus = os.cpu_count() or 1
     return max(1, min(4, cpus))
+
+
+# The read-ahead pipelines of this process (Rust worker threads). Before a fork, each is paused until no
+# worker is building, so the child inherits no lock a worker held; the child makes its own pipelines.
+_PIPELINES: "weakref.WeakSet[Any]" = weakref.WeakSet()
+
+
+def _pause_pipelines() -> None:
+    for p in list(_PIPELINES):
+        p.pause()
+
+
+def _resume_pipelines() -> None:
+    for p in list(_PIPELINES):
+        p.resume()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_pause_pipelines, after_in_parent=_resume_pipelines)
 
 
 class _FrameTuples:
@@ -119,17 +140,20 @@ class VegaDataset(torch.utils.data.Dataset):
             keeps all of its frames while it is built).
         decode_threads: Rust threads that read and decode the frames of one batch (or of a read-ahead);
             ``None``: 1 inside a DataLoader worker, else up to 4.
-        read_ahead: On sequential access (item ``i`` then the items after it, or a batch then the batch
-            after it), decode this many following frames together with the ones asked for, on
-            ``decode_threads`` threads (0 disables it). The default, 7, gives each decode call 8 frames or
-            more: with 2 threads, 1 frame per call left one thread idle half of the time (VegaDataset items
-            at 240 x 320: 405 frames/s with 1, 532 with 7, on the 2-core development machine).
-        background: Decode ahead on background Rust threads while Python builds the current item or
-            batch (outside DataLoader workers only): ``read_ahead`` frames, at least as many as the last
-            request needed, the next ones in order or the next ones a :class:`FrameGroupedSampler`
-            driving this dataset will yield. It pays only where cores are idle: on the loaded 2-core
-            development machine it cost 10-15 % more CPU and wall time per frame than the default
-            synchronous path, so it is off by default.
+        read_ahead: How many frames are built ahead of use on sequential access (item ``i`` then the
+            items after it, or a batch then the batch after it) or of a :class:`FrameGroupedSampler`'s
+            announced frames; 0 disables it. With ``background``, the pipeline's window; without, the
+            frames decoded in the same call as the ones asked for (7 gives each call 8 frames or more:
+            with 2 threads, 1 frame per call left one thread idle half of the time).
+        background: Build the frames expected next on persistent Rust worker threads while Python
+            consumes the current ones (outside DataLoader workers only; ``decode_threads`` workers, at
+            most ``read_ahead`` frames ahead): after each frame it had to read, the dataset schedules the
+            ``read_ahead`` frames after it in order, or the next ones a :class:`FrameGroupedSampler`
+            driving it will yield, and takes them as it reaches them (a frame no worker has started is
+            built at once by the caller, so random access costs what it costs without it). Each worker
+            also decompresses the chunk of the last frame scheduled ahead, so no thread waits at a chunk
+            boundary. ``False``: the synchronous read-ahead (a request decodes the ``read_ahead`` frames
+            after it in the same call), what DataLoader workers use. The items are the same either way.
         chunk_cache_mb: Decompressed MCAP chunks (4 MiB each, about 12 frames) each process keeps across
             the shards, least recently used dropped first. A shuffled epoch whose frames fall in chunks
             still cached decompresses nothing again; the default, 64 MiB, holds about 200 frames' chunks
@@ -165,7 +189,7 @@ class VegaDataset(torch.utils.data.Dataset):
         decode_threads: Optional[int] = None,
         read_ahead: int = 7,
         chunk_cache_mb: float = 64.0,
-        background: bool = False,
+        background: bool = True,
     ) -> None:
         mods = tuple("wp" if m == "waypoint" else m for m in modalities)
         for m in mods:
@@ -220,9 +244,10 @@ class VegaDataset(torch.utils.data.Dataset):
     def _reset_state(self) -> None:
         """Per-process state: the frame cache, the background read-ahead and the access pattern."""
         self._cache: "OrderedDict[int, _FrameTuples]" = OrderedDict()
-        # Frames decoded ahead of use (frame id -> tuples) and the build still running (ids, handle).
+        # Frames the synchronous read-ahead decoded ahead of use (frame id -> tuples).
         self._ahead: "OrderedDict[int, _FrameTuples]" = OrderedDict()
-        self._pending: Optional[Tuple[List[int], Any]] = None
+        # The background read-ahead pipeline (made on first use in this process).
+        self._pipeline: Any = None
         # Positions a FrameGroupedSampler announced as the next ones it yields.
         self._upcoming: List[int] = []
         self._last_pos = -1
@@ -269,7 +294,7 @@ class VegaDataset(torch.utils.data.Dataset):
     def __getstate__(self) -> Dict[str, Any]:
         state = self.__dict__.copy()
         state["_bench"] = None
-        state.update(_cache=OrderedDict(), _ahead=OrderedDict(), _pending=None, _upcoming=[], _last_pos=-1)
+        state.update(_cache=OrderedDict(), _ahead=OrderedDict(), _pipeline=None, _upcoming=[], _last_pos=-1)
         return state
 
     def __setstate__(self, state: Dict[str, Any]) -> None:
@@ -300,54 +325,52 @@ class VegaDataset(torch.utils.data.Dataset):
                                "dataset was made (were the shards rewritten?)")
         return t
 
-    def _collect_ahead(self, needed: Sequence[int]) -> None:
-        """Moves the background build's frames into the read-ahead store: waits for it when it holds a
-        frame of ``needed``, else only when it has finished. A failed build is dropped (its frames are
-        then read again when asked for, and raise there)."""
-        if self._pending is None:
-            return
-        ids, handle = self._pending
-        if not (handle.done() or any(f in ids for f in needed)):
-            return
-        self._pending = None
-        try:
-            got = handle.wait()
-        except Exception:  # noqa: BLE001 - re-read (and re-raised) when the frame is asked for
-            return
-        for fid, d in zip(ids, got):
-            if d is not None:
-                self._ahead[fid] = self._wrap(fid, d)
-        while len(self._ahead) > max(4 * self.read_ahead, 64):
-            self._ahead.popitem(last=False)
+    def _pipe(self) -> Any:
+        """This process's read-ahead pipeline with ``background`` (outside DataLoader workers), else None."""
+        if not self.background or self.read_ahead <= 0 or torch.utils.data.get_worker_info() is not None:
+            return None
+        if self._pipeline is None:
+            mods, size, stride, esdf, threads = self._native_args()
+            self._pipeline = self._open()._native.pipeline(mods, size, stride, esdf, threads, self.read_ahead)
+            _PIPELINES.add(self._pipeline)
+        return self._pipeline
 
     def _tuples(self, positions: Sequence[int]) -> List[_FrameTuples]:
-        """The tuples of the frames at ``positions`` (indices into :attr:`frame_ids`): cached or read-ahead
-        ones from memory, the others decoded together in one Rust call on ``decode_threads`` threads;
-        then, with ``background``, the next frames are started in the background."""
+        """The tuples of the frames at ``positions`` (indices into :attr:`frame_ids`): cached ones from
+        memory, the others from the background pipeline (built ahead, or built now) or, without
+        ``background``, decoded together in one Rust call on ``decode_threads`` threads (with the
+        ``read_ahead`` frames after them on sequential access); then the pipeline is told which frames
+        come next."""
         bench = self._open()
         wanted = [int(self._frames[p]) for p in positions]
         missing = [f for f in dict.fromkeys(wanted) if f not in self._cache]
-        self._collect_ahead(missing)
-        for f in [f for f in missing if f in self._ahead]:
-            self._cache[f] = self._ahead.pop(f)
-        missing = [f for f in missing if f not in self._cache]
-        extra: List[int] = []
-        if missing and len(positions) > 1 and not self.background and self.read_ahead > 0 \
-                and min(positions) <= self._last_pos + 1 <= max(positions) + 1:
-            # A batch following the last one: decode the frames after it in the same call (kept in the
-            # read-ahead store, moved to the cache when asked for).
-            hi = max(positions)
-            cand = range(hi + 1, min(hi + 1 + self.read_ahead, len(self._frames)))
-            extra = [f for f in (int(self._frames[p]) for p in cand) if f not in self._cache and f not in self._ahead]
-        if missing:
-            got = bench._native.frame_tuples(missing + extra, *self._native_args())
-            for fid, d in zip(missing, got):
-                self._cache[fid] = self._wrap(fid, d)
-            for fid, d in zip(extra, got[len(missing):]):
-                if d is not None:
-                    self._ahead[fid] = self._wrap(fid, d)
-            while len(self._ahead) > max(4 * self.read_ahead, 64):
-                self._ahead.popitem(last=False)
+        pipe = self._pipe()
+        if pipe is not None:
+            if missing:
+                for fid, d in zip(missing, pipe.take(missing)):
+                    self._cache[fid] = self._wrap(fid, d)
+        else:
+            for f in [f for f in missing if f in self._ahead]:
+                self._cache[f] = self._ahead.pop(f)
+            missing_now = [f for f in missing if f not in self._cache]
+            extra: List[int] = []
+            if missing_now and len(positions) > 1 and self.read_ahead > 0 \
+                    and min(positions) <= self._last_pos + 1 <= max(positions) + 1:
+                # A batch following the last one: decode the frames after it in the same call (kept in the
+                # read-ahead store, moved to the cache when asked for).
+                hi = max(positions)
+                cand = range(hi + 1, min(hi + 1 + self.read_ahead, len(self._frames)))
+                extra = [f for f in (int(self._frames[p]) for p in cand)
+                         if f not in self._cache and f not in self._ahead]
+            if missing_now:
+                got = bench._native.frame_tuples(missing_now + extra, *self._native_args())
+                for fid, d in zip(missing_now, got):
+                    self._cache[fid] = self._wrap(fid, d)
+                for fid, d in zip(extra, got[len(missing_now):]):
+                    if d is not None:
+                        self._ahead[fid] = self._wrap(fid, d)
+                while len(self._ahead) > max(4 * self.read_ahead, 64):
+                    self._ahead.popitem(last=False)
         out = []
         for f in wanted:
             self._cache.move_to_end(f)
@@ -355,30 +378,27 @@ class VegaDataset(torch.utils.data.Dataset):
         keep = max(self.cache_frames, len(set(wanted)))
         while len(self._cache) > keep:
             self._cache.popitem(last=False)
-        self._read_ahead(positions, n_new=len(missing))
+        self._read_ahead(positions, n_new=len(missing), pipe=pipe)
         return out
 
-    def _read_ahead(self, positions: Sequence[int], n_new: int) -> None:
-        """Notes the access pattern; with ``background``, starts decoding the frames expected next on a
-        background Rust thread."""
+    def _read_ahead(self, positions: Sequence[int], n_new: int, pipe: Any) -> None:
+        """Notes the access pattern; with the pipeline, tells it the frames expected next: those a
+        :class:`FrameGroupedSampler` announced, else the ``read_ahead`` frames (at least as many as this
+        request needed) after these on sequential access, else none."""
         lo, hi = min(positions), max(positions)
         sequential = lo <= self._last_pos + 1 <= hi + 1 and hi >= self._last_pos
         self._last_pos = max(hi, self._last_pos) if sequential else hi
         upcoming, self._upcoming = self._upcoming, []
-        if not self.background or self.read_ahead <= 0 or self._pending is not None \
-                or torch.utils.data.get_worker_info() is not None:
+        if pipe is None or not (n_new or upcoming):
             return
         n = max(self.read_ahead, n_new)
+        cand: Sequence[int] = ()
         if upcoming:
-            cand: Sequence[int] = upcoming
+            cand = upcoming
         elif sequential:
             cand = range(self._last_pos + 1, min(self._last_pos + 1 + n, len(self._frames)))
-        else:
-            return
         ids = [int(self._frames[p]) for p in cand]
-        ids = [f for f in ids if f not in self._cache and f not in self._ahead][:n]
-        if ids:
-            self._pending = (ids, self._open()._native.frame_tuples(ids, *self._native_args(), background=True))
+        pipe.schedule([f for f in ids if f not in self._cache][:n])
 
     def _announce(self, upcoming: Sequence[int]) -> None:
         """Called by :class:`FrameGroupedSampler` (in this process) with the positions of the frames it
@@ -453,8 +473,8 @@ class VegaDataset(torch.utils.data.Dataset):
             self._cache.move_to_end(fid)
         else:
             # Sequential access (this frame follows the last one read): decode the next frames with it
-            # (unless they are decoded in the background).
-            ahead = self.read_ahead if pos == self._last_pos + 1 and not self.background else 0
+            # (unless the pipeline builds them in the background).
+            ahead = self.read_ahead if pos == self._last_pos + 1 and self._pipe() is None else 0
             t = self._tuples(list(range(pos, min(pos + 1 + ahead, len(self._frames)))))[0]
         item = self._item(t, index - int(self._starts[pos]))
         return self.transform(item) if self.transform is not None else item
@@ -560,7 +580,7 @@ class FrameGroupedSampler(torch.utils.data.Sampler):  # type: ignore[type-arg]
     Batches hold few frames each (the trade-off: items of a batch are correlated through their frame).
     Works with any number of DataLoader workers (the sampler runs in the main process). Without workers
     it tells the dataset which frames come next (drawn :attr:`LOOKAHEAD` frames ahead; the order is the
-    same), which a dataset made with ``background=True`` decodes in the background.
+    same), which the dataset's read-ahead pipeline (``background``, the default) builds ahead.
     """
 
     def __init__(self, dataset: VegaDataset, shuffle: bool = True, seed: int = 0, block_frames: int = 1) -> None:

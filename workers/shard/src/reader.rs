@@ -735,6 +735,34 @@ impl ShardReader {
         self.cache.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// Decompresses the chunks holding accepted frame `frame_id`'s messages into the cache ahead of its
+    /// read (the two grids' chunks too when `grids`), so that a reader thread does not wait for them: a
+    /// chunk already cached, or being decompressed by another thread, is skipped (this never waits).
+    /// Returns whether the shard holds the frame; errors as the read would (a corrupt chunk).
+    pub fn prefetch_frame(&self, frame_id: u64, grids: bool) -> Result<bool> {
+        let Some(loc) = self.frames.get(&frame_id).copied() else {
+            return Ok(false);
+        };
+        let mut chunks = vec![loc.info.chunk, loc.goals.chunk, loc.image.chunk];
+        if grids {
+            chunks.extend([loc.esdf.chunk, loc.classes.chunk]);
+        }
+        chunks.sort_unstable();
+        chunks.dedup();
+        for n in chunks {
+            let cell = self.lock_cache().slot(n);
+            let mut slot = match cell.try_lock() {
+                Ok(slot) => slot,
+                Err(std::sync::TryLockError::Poisoned(p)) => p.into_inner(),
+                Err(std::sync::TryLockError::WouldBlock) => continue, // another thread decompresses it
+            };
+            if slot.is_none() {
+                self.fill(n, &mut slot)?;
+            }
+        }
+        Ok(true)
+    }
+
     /// The decompressed, CRC-checked content of chunk `n` (cached; decompressed once when several threads
     /// ask for it at the same time).
     fn chunk(&self, n: usize) -> Result<Arc<Vec<u8>>> {
@@ -744,15 +772,18 @@ impl ShardReader {
             self.stats.lock().unwrap_or_else(|p| p.into_inner()).chunk_cache_hits += 1;
             return Ok(c.clone());
         }
+        self.fill(n, &mut slot)
+    }
+
+    /// Decompresses chunk `n` into its (locked, empty) cache slot.
+    fn fill(&self, n: usize, slot: &mut Option<Arc<Vec<u8>>>) -> Result<Arc<Vec<u8>>> {
         match self.load_chunk(n) {
             Ok(out) => {
                 *slot = Some(out.clone());
-                drop(slot);
                 self.lock_cache().loaded(n, out.len());
                 Ok(out)
             }
             Err(e) => {
-                drop(slot);
                 self.lock_cache().forget(n);
                 Err(e)
             }
@@ -796,7 +827,11 @@ impl ShardReader {
 
     /// Decodes the message at `loc`, checking it is on channel `k` at frame `frame_id`'s time.
     fn decode<M: Message + Default>(&self, loc: MsgLoc, k: usize, frame_id: u64) -> Result<M> {
-        let chunk = self.chunk(loc.chunk)?;
+        let chunk = self.chunk(loc.chunk).map_err(|e| match e {
+            // A damaged chunk: say which frame's read met it.
+            ShardError::Corrupt { path, why } => ShardError::Corrupt { path, why: format!("frame {frame_id}: {why}") },
+            other => other,
+        })?;
         let bad = |why: String| self.corrupt(format!("frame {frame_id}, {}: {why}", CHANNELS[k].0));
         let at = usize::try_from(loc.offset).unwrap_or(usize::MAX);
         if at > chunk.len() || chunk.len() - at < 9 + 22 {

@@ -102,6 +102,53 @@ fn random_access_reads_only_the_chunk_it_needs() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+#[test]
+fn prefetching_a_frame_decompresses_its_chunks_once_and_never_waits() {
+    let dir = tmp_dir("prefetch");
+    let shape = FrameShape { n_goals: 20, grid: vega_geometry::GridSpec::default(), ..FrameShape::small() };
+    let ids: Vec<u64> = (100..160).collect();
+    let info = write_shard(&dir, 9, (100, 200), &ids, &[], &shape);
+    let r = ShardReader::open(&info.path).unwrap();
+    assert!(r.n_chunks() >= 3, "only {} chunks", r.n_chunks());
+    // Not an accepted frame of this shard: nothing read.
+    assert!(!r.prefetch_frame(99, true).unwrap());
+    assert_eq!(r.stats().chunks_decompressed, 0);
+    assert!(r.prefetch_frame(159, false).unwrap());
+    let s = r.stats();
+    assert!((1..=2).contains(&s.chunks_decompressed), "{s:?}");
+    // Prefetching again, and reading the frame, decompress nothing more; the frame is the same.
+    assert!(r.prefetch_frame(159, false).unwrap());
+    assert_eq!(r.read_frame_parts(159, false).unwrap(), ShardReader::open(&info.path).unwrap().read_frame_parts(159, false).unwrap());
+    assert_eq!(r.stats().chunks_decompressed, s.chunks_decompressed);
+    assert!(r.stats().chunk_cache_hits > s.chunk_cache_hits);
+    // Prefetching from many threads at once while others read: every chunk decompressed once.
+    r.clear_cache();
+    r.set_chunk_cache_bytes(1 << 30); // nothing evicted: a second decompression would be a wasted one
+    let before = r.stats().chunks_decompressed;
+    std::thread::scope(|sc| {
+        for t in 0..4u64 {
+            let (r, ids, shape) = (&r, &ids, &shape);
+            sc.spawn(move || {
+                for &id in ids.iter().skip(t as usize) {
+                    if t % 2 == 0 {
+                        r.prefetch_frame(id, true).unwrap();
+                    } else {
+                        assert_eq!(r.read_frame(id).unwrap().unwrap(), frame(id, shape));
+                    }
+                }
+            });
+        }
+    });
+    // As many as one reader reading every frame in turn decompresses.
+    let one = ShardReader::open(&info.path).unwrap();
+    one.set_chunk_cache_bytes(1 << 30);
+    for &id in &ids {
+        one.read_frame(id).unwrap();
+    }
+    assert_eq!(r.stats().chunks_decompressed - before, one.stats().chunks_decompressed);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 fn small_shard(name: &str) -> (std::path::PathBuf, Vec<u8>) {
     let dir = tmp_dir(name);
     let info = write_shard(&dir, 2, (0, 10), &[0, 1, 3], &[2], &FrameShape::small());
