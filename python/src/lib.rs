@@ -19,6 +19,7 @@
 
 use pyo3::prelude::*;
 
+mod alloc;
 mod bench;
 mod convert;
 mod errors;
@@ -37,6 +38,7 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 /// The extension module `vega_bench._vega_bench`.
 #[pymodule]
 fn _vega_bench(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    alloc::configure_allocator();
     let py = m.py();
     m.add("VegaError", py.get_type::<VegaError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

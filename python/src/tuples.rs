@@ -41,11 +41,16 @@ pub fn modality_id(m: ModalityRecord) -> u8 {
 /// Interleaved RGB (H×W×3) → planar (3×H×W), SIMD where the CPU has it ([`crate::planar`]). Pixels
 /// `px` does not hold stay zero.
 pub fn to_planar(px: &[u8], n_pixels: usize) -> Vec<u8> {
+    if let Some(out) = crate::planar::to_planar_exact(px, n_pixels) {
+        return out;
+    }
+    // A short buffer (never from the decoder, which checks the size): the pixels it holds, zeros after.
     let mut out = vec![0u8; 3 * n_pixels];
-    let n = n_pixels.min(px.len() / 3);
-    let (r, rest) = out.split_at_mut(n_pixels);
-    let (g, b) = rest.split_at_mut(n_pixels);
-    crate::planar::split(px, &mut r[..n], &mut g[..n], &mut b[..n]);
+    for (i, p) in px.chunks_exact(3).take(n_pixels).enumerate() {
+        out[i] = p[0];
+        out[n_pixels + i] = p[1];
+        out[2 * n_pixels + i] = p[2];
+    }
     out
 }
 
